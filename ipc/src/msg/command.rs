@@ -1,0 +1,388 @@
+//! Requests from the supervisor to each service, and their replies (request-response).
+//!
+//! Every request carries a `request_id` chosen by the supervisor; the reply repeats it. A reply's
+//! [`ReplyStatus`] says whether the request was carried out and, if not, why, in words a person
+//! can act on.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use super::{InspectionResult, JOINTS, MAX_FACES, MessageText, codes::wire_enum};
+
+wire_enum! {
+    /// Outcome class of a request.
+    pub enum ReplyCode {
+        /// Carried out.
+        Ok = 0 => "ok",
+        /// An argument is out of range or unknown; nothing was changed.
+        InvalidRequest = 1 => "invalid_request",
+        /// The request does not fit the service's state (for example: sand before plan);
+        /// nothing was changed.
+        OutOfOrder = 2 => "out_of_order",
+        /// The operation was attempted and failed (the message says why).
+        Failed = 3 => "failed",
+        /// The service is working on another request.
+        Busy = 4 => "busy",
+    }
+}
+
+/// Status of a reply.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("sandcell/ReplyStatus")]
+pub struct ReplyStatus {
+    /// [`ReplyCode`] code.
+    pub code: u32,
+    /// What went wrong and what to do; empty for [`ReplyCode::Ok`].
+    pub message: MessageText,
+}
+
+impl ReplyStatus {
+    /// Success.
+    pub fn ok() -> Self {
+        Self {
+            code: ReplyCode::Ok.code(),
+            message: MessageText::empty(),
+        }
+    }
+
+    /// A failure of class `code` with a message.
+    pub fn error(code: ReplyCode, message: &str) -> Self {
+        Self {
+            code: code.code(),
+            message: MessageText::new(message),
+        }
+    }
+
+    /// The decoded [`ReplyCode`]; `None` for an unknown code.
+    pub fn code(&self) -> Option<ReplyCode> {
+        ReplyCode::from_code(self.code)
+    }
+
+    /// True for [`ReplyCode::Ok`].
+    pub fn is_ok(&self) -> bool {
+        self.code == ReplyCode::Ok.code()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Scanner
+
+wire_enum! {
+    /// What the scanner is asked to do.
+    pub enum ScannerOp {
+        /// Capture one view and publish it on the cloud service.
+        Capture = 0 => "capture",
+    }
+}
+
+/// A request to the scanner (simulated or replayed from files).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/ScannerRequest")]
+pub struct ScannerRequest {
+    /// Chosen by the supervisor, repeated in the reply and in the cloud's header.
+    pub request_id: u64,
+    /// The scan set the view belongs to.
+    pub scan_set_id: u64,
+    /// [`ScannerOp`] code.
+    pub op: u32,
+    /// [`super::CloudPurpose`] code of the capture.
+    pub purpose: u32,
+    /// Index of the view within its scan set, 0-based.
+    pub view_index: u32,
+    /// Number of views of the scan set.
+    pub view_count: u32,
+    /// For inspection captures: the face; −1 otherwise.
+    pub face_id: i32,
+    /// Always 0.
+    pub reserved: u32,
+}
+
+/// The scanner's reply: the cloud is on the cloud service when this arrives.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/ScannerReply")]
+pub struct ScannerReply {
+    /// The request answered.
+    pub request_id: u64,
+    /// Id of the published cloud (0 on failure).
+    pub cloud_id: u64,
+    /// Points in the published cloud.
+    pub point_count: u64,
+    /// Outcome.
+    pub status: ReplyStatus,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Modeler
+
+wire_enum! {
+    /// What the modeler is asked to do.
+    pub enum ModelerOp {
+        /// Start collecting the views of a scan set (drops any views collected before).
+        BeginScanSet = 0 => "begin_scan_set",
+        /// Build the model from the views collected; publishes the model and the merged cloud.
+        Build = 1 => "build",
+        /// Forget every view and model.
+        Reset = 2 => "reset",
+    }
+}
+
+/// A request to the modeler.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/ModelerRequest")]
+pub struct ModelerRequest {
+    /// Chosen by the supervisor.
+    pub request_id: u64,
+    /// The scan set to collect or build.
+    pub scan_set_id: u64,
+    /// [`ModelerOp`] code.
+    pub op: u32,
+    /// Number of views the scan set has.
+    pub view_count: u32,
+}
+
+/// The modeler's reply: on success the model is on the model service when this arrives.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/ModelerReply")]
+pub struct ModelerReply {
+    /// The request answered.
+    pub request_id: u64,
+    /// Id of the published model (0: none).
+    pub model_id: u64,
+    /// Worst per-view registration RMS error, m.
+    pub registration_rms_m: f64,
+    /// Faces in the model.
+    pub face_count: u32,
+    /// Views that went into the model.
+    pub views_used: u32,
+    /// Outcome.
+    pub status: ReplyStatus,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Planner
+
+wire_enum! {
+    /// What the planner is asked to do.
+    pub enum PlannerOp {
+        /// Plan the face order and all paths for a model, starting at `q_start`.
+        Plan = 0 => "plan",
+        /// Publish the segments (transition, approach, sand, retract) to the face `face_id`
+        /// of the current plan, starting at `q_start`.
+        Segments = 1 => "segments",
+        /// Publish a transition from `q_start` to the scan-station pose for inspecting `face_id`
+        /// (or, for −1, to the first scan view).
+        ToScanStation = 2 => "to_scan_station",
+        /// Forget the plan.
+        Reset = 3 => "reset",
+    }
+}
+
+/// A request to the planner.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/PlannerRequest")]
+pub struct PlannerRequest {
+    /// Chosen by the supervisor.
+    pub request_id: u64,
+    /// The model to plan for.
+    pub model_id: u64,
+    /// Measured joint positions to start from [m, m, rad, rad].
+    pub q_start: [f64; JOINTS],
+    /// [`PlannerOp`] code.
+    pub op: u32,
+    /// Target face (for `Segments`, `ToScanStation`); −1 for none.
+    pub face_id: i32,
+}
+
+/// The planner's reply.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/PlannerReply")]
+pub struct PlannerReply {
+    /// The request answered.
+    pub request_id: u64,
+    /// Id of the plan (0: none).
+    pub plan_id: u64,
+    /// Cost of the face order (eq. 12), weighted joint units squared.
+    pub order_cost: f64,
+    /// Id of the first segment published by this request (0: none).
+    pub first_segment_id: u64,
+    /// Number of segments published by this request.
+    pub segment_count: u32,
+    /// Faces in the planned order.
+    pub face_count: u32,
+    /// The planned face order; only the first `face_count` are valid.
+    pub order: [u32; MAX_FACES],
+    /// Outcome; an unreachable face is named in the message.
+    pub status: ReplyStatus,
+}
+
+impl Default for PlannerReply {
+    fn default() -> Self {
+        Self {
+            request_id: 0,
+            plan_id: 0,
+            order_cost: 0.0,
+            first_segment_id: 0,
+            segment_count: 0,
+            face_count: 0,
+            order: [0; MAX_FACES],
+            status: ReplyStatus::default(),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Controller
+
+wire_enum! {
+    /// What the controller is asked to do.
+    pub enum ControllerOp {
+        /// Execute the segment `segment_id` (already published by the planner).
+        Execute = 0 => "execute",
+        /// Stop the current segment and hold position.
+        Hold = 1 => "hold",
+        /// Clear a safe stop after the cause is gone.
+        Reset = 2 => "reset",
+    }
+}
+
+/// A request to the controller.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/ControllerRequest")]
+pub struct ControllerRequest {
+    /// Chosen by the supervisor.
+    pub request_id: u64,
+    /// The segment to execute.
+    pub segment_id: u64,
+    /// [`ControllerOp`] code.
+    pub op: u32,
+    /// Always 0.
+    pub reserved: u32,
+}
+
+wire_enum! {
+    /// How a segment ended.
+    pub enum SegmentOutcome {
+        /// Accepted; the final reply follows when the segment ends.
+        Accepted = 0 => "accepted",
+        /// Executed to its end.
+        Completed = 1 => "completed",
+        /// Ended by a safe stop (see the safety flags).
+        SafeStopped = 2 => "safe_stopped",
+        /// Ended by a hold request.
+        Held = 3 => "held",
+    }
+}
+
+/// The controller's reply to a request; for `Execute` a first reply says `Accepted` and a
+/// second one reports how the segment ended.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/ControllerReply")]
+pub struct ControllerReply {
+    /// The request answered.
+    pub request_id: u64,
+    /// The segment concerned.
+    pub segment_id: u64,
+    /// Mean contact force while in contact, N.
+    pub contact_force_mean_n: f64,
+    /// Standard deviation of the contact force while in contact, N.
+    pub contact_force_std_n: f64,
+    /// RMS of f_e − f_d while in contact, N.
+    pub force_rms_error_n: f64,
+    /// Cell time spent on the segment, s.
+    pub duration_s: f64,
+    /// [`SegmentOutcome`] code.
+    pub outcome: u32,
+    /// [`super::safety_flags`] bits of a safe stop.
+    pub safety_flags: u32,
+    /// Outcome of the request.
+    pub status: ReplyStatus,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Inspector
+
+/// A request to the inspector: judge one face from its scans before and after sanding.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/InspectorRequest")]
+pub struct InspectorRequest {
+    /// Chosen by the supervisor.
+    pub request_id: u64,
+    /// The model the face belongs to.
+    pub model_id: u64,
+    /// The cloud scanned before sanding.
+    pub before_cloud_id: u64,
+    /// The cloud scanned after sanding.
+    pub after_cloud_id: u64,
+    /// Pass threshold: the overexposed fraction must be below this, 0..1.
+    pub max_overexposed_fraction: f64,
+    /// Pass threshold: the surface must have moved inwards by at least this, m.
+    pub min_displacement_m: f64,
+    /// The face to judge.
+    pub face_id: u32,
+    /// The sanding attempt, 1-based.
+    pub attempt: u32,
+}
+
+/// The inspector's reply.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/InspectorReply")]
+pub struct InspectorReply {
+    /// The request answered.
+    pub request_id: u64,
+    /// The result (also published on the inspection service).
+    pub result: InspectionResult,
+    /// Outcome of the request.
+    pub status: ReplyStatus,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Devices: robot drives, force sensor
+
+wire_enum! {
+    /// What a device driver is asked to do.
+    pub enum DeviceOp {
+        /// Force sensor: take the current reading as the bias (tare).
+        Bias = 0 => "bias",
+        /// Drives: brake and hold.
+        Brake = 1 => "brake",
+        /// Drives: release the brake and accept torque commands again.
+        Release = 2 => "release",
+        /// Fixture: mount object number `arg` of the batch (simulator: a fresh coated copy of
+        /// the object, placed in the gripper).
+        MountObject = 3 => "mount_object",
+    }
+}
+
+/// A request to a device driver.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/DeviceRequest")]
+pub struct DeviceRequest {
+    /// Chosen by the supervisor.
+    pub request_id: u64,
+    /// [`DeviceOp`] code.
+    pub op: u32,
+    /// Argument of the operation (object number for `MountObject`).
+    pub arg: u32,
+}
+
+/// A device driver's reply.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/DeviceReply")]
+pub struct DeviceReply {
+    /// The request answered.
+    pub request_id: u64,
+    /// Outcome.
+    pub status: ReplyStatus,
+}

@@ -1,0 +1,73 @@
+//! The controller's per-tick status record.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use super::{JOINTS, Stamp, codes::wire_enum, impl_stamped};
+
+wire_enum! {
+    /// The controller's phase.
+    pub enum ControlPhase {
+        /// No segment: holding the current position.
+        Hold = 0 => "hold",
+        /// Free motion along a trajectory (transition, approach, retract).
+        FreeMotion = 1 => "free_motion",
+        /// In contact under adaptive impedance control.
+        Contact = 2 => "contact",
+        /// Safe stop: braking and retracting.
+        SafeStop = 3 => "safe_stop",
+    }
+}
+
+/// Bit flags of [`ControllerStatus::safety_flags`]: why a safe stop was taken.
+pub mod safety_flags {
+    /// Contact force above the configured limit.
+    pub const FORCE_LIMIT: u32 = 1 << 0;
+    /// The newest joint state was older than 3 ms.
+    pub const STALE_JOINT_STATE: u32 = 1 << 1;
+    /// The newest wrench sample was older than 3 ms.
+    pub const STALE_WRENCH: u32 = 1 << 2;
+    /// A joint left its limits.
+    pub const JOINT_LIMIT: u32 = 1 << 3;
+    /// A non-finite value in an input or in the computed command.
+    pub const NON_FINITE: u32 = 1 << 4;
+}
+
+/// One record per controller tick (1 kHz).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/ControllerStatus")]
+pub struct ControllerStatus {
+    /// Sequence number and times.
+    pub stamp: Stamp,
+    /// The joint-state tick this record belongs to.
+    pub tick: u64,
+    /// The segment being executed (0 for none).
+    pub segment_id: u64,
+    /// Joint-space impedance vector z_q = q̇ − q̇_r, [m/s, m/s, rad/s, rad/s].
+    pub z_q: [f64; JOINTS],
+    /// Control input u sent this tick, [N, N, N·m, N·m].
+    pub u: [f64; JOINTS],
+    /// Measured contact force f_e along the sanding normal, N (negative when pressing).
+    pub contact_force_n: f64,
+    /// Desired contact force f_d, N.
+    pub force_setpoint_n: f64,
+    /// Task position x along the sanding axis, m.
+    pub task_position_m: f64,
+    /// Desired task position x_d (including the feed), m.
+    pub task_setpoint_m: f64,
+    /// Compute time of this tick, ns (from reading the inputs to publishing the command).
+    pub compute_ns: u64,
+    /// [`ControlPhase`] code.
+    pub phase: u32,
+    /// [`safety_flags`] bits (non-zero only in [`ControlPhase::SafeStop`]).
+    pub safety_flags: u32,
+}
+
+impl ControllerStatus {
+    /// The decoded [`ControlPhase`]; `None` for an unknown code.
+    pub fn phase(&self) -> Option<ControlPhase> {
+        ControlPhase::from_code(self.phase)
+    }
+}
+
+impl_stamped!(ControllerStatus);

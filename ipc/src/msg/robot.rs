@@ -1,0 +1,85 @@
+//! The robot drives: joint state out, joint command in.
+//!
+//! Joint order everywhere: `q = [x, y, θ1, θ2]` (CELL.md §2). x and y are prismatic (m, N),
+//! θ1 and θ2 revolute (rad, N·m). Positions are in the joint frames of the robot: x and y are the
+//! carriage positions in the world frame W, θ1 the tilt about the tool y axis, θ2 the turn about
+//! the object's vertical axis.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use super::{Stamp, codes::wire_enum, impl_stamped};
+
+/// Number of robot joints.
+pub const JOINTS: usize = 4;
+
+/// Bit flags of [`JointState::drive_flags`].
+pub mod drive_flags {
+    /// The drives are braked and hold position (watchdog, safe stop or commanded).
+    pub const BRAKED: u32 = 1 << 0;
+    /// The command watchdog tripped: no command for 5 ms of cell time.
+    pub const WATCHDOG_TRIPPED: u32 = 1 << 1;
+    /// At least one joint is at a hard stop.
+    pub const AT_LIMIT: u32 = 1 << 2;
+    /// At least one commanded torque was saturated this tick.
+    pub const SATURATED: u32 = 1 << 3;
+}
+
+/// One sample of the robot's measured joint state, published by the drive (real or simulated)
+/// at 1 kHz. Every joint command answers one of these by its `tick`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/JointState")]
+pub struct JointState {
+    /// Sequence number and times.
+    pub stamp: Stamp,
+    /// Drive tick counter: 1 kHz ticks since the drive started (1 tick = 1 ms of cell time).
+    pub tick: u64,
+    /// Joint positions q = [x (m), y (m), θ1 (rad), θ2 (rad)].
+    pub q: [f64; JOINTS],
+    /// Joint velocities q̇ = [ẋ (m/s), ẏ (m/s), θ̇1 (rad/s), θ̇2 (rad/s)].
+    pub qd: [f64; JOINTS],
+    /// Measured joint effort applied by the drives this tick = [N, N, N·m, N·m]
+    /// (after saturation; zero while braked).
+    pub tau: [f64; JOINTS],
+    /// [`drive_flags`] bits.
+    pub drive_flags: u32,
+    /// Always 0 (keeps the layout free of implicit padding).
+    pub reserved: u32,
+}
+
+wire_enum! {
+    /// What a [`JointCommand`] asks of the drives.
+    pub enum CommandMode {
+        /// Apply `tau` for the next tick.
+        Torque = 0 => "torque",
+        /// Brake and hold the current position (`tau` is ignored).
+        Brake = 1 => "brake",
+    }
+}
+
+/// One joint command, published by the controller for every [`JointState`] it receives.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/JointCommand")]
+pub struct JointCommand {
+    /// Sequence number and times.
+    pub stamp: Stamp,
+    /// The [`JointState::tick`] this command answers. In lockstep mode the simulator advances
+    /// tick n+1 only after the command for tick n arrived.
+    pub tick: u64,
+    /// Commanded joint effort u = [N, N, N·m, N·m], before the drive's saturation.
+    pub tau: [f64; JOINTS],
+    /// [`CommandMode`] code.
+    pub mode: u32,
+    /// Always 0.
+    pub reserved: u32,
+}
+
+impl JointCommand {
+    /// The decoded [`CommandMode`]; `None` for an unknown code.
+    pub fn mode(&self) -> Option<CommandMode> {
+        CommandMode::from_code(self.mode)
+    }
+}
+
+impl_stamped!(JointState, JointCommand);

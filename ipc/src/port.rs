@@ -1,0 +1,793 @@
+//! Typed ports: the only way the cell opens iceoryx2 services.
+//!
+//! Each constant of [`crate::services`] opens its service with the catalogue's QoS and pairs it
+//! with its event services, so senders wake their readers and nobody polls:
+//!
+//! - [`Sender`] / [`Receiver`] for fixed-size messages,
+//! - [`SliceSender`] / [`SliceReceiver`] for a header plus a slice (clouds, trajectories),
+//! - [`Client`] / [`Server`] for the supervisor's requests.
+//!
+//! # Waking up
+//!
+//! A slow consumer (the modeler waiting for a view, a server waiting for a request) calls
+//! `wait(timeout)` on its port, or attaches the port's [`Listener`] to an iceoryx2 `WaitSet`
+//! when it waits on several ports at once. A `WaitSet` rounds its timeouts to whole
+//! milliseconds, which is fine at those rates.
+//!
+//! The 1 kHz loop does not use a `WaitSet`: it calls [`Receiver::wait`] on the joint-state
+//! receiver directly, which blocks on the event service's socket with a microsecond timeout and
+//! returns as soon as the drive's notification for the new sample arrives. The timeout is the
+//! loop's staleness limit (3 ms), so a silent drive is noticed in time.
+
+use core::fmt::Debug;
+use core::time::Duration;
+
+use iceoryx2::active_request::ActiveRequest;
+use iceoryx2::node::Node;
+use iceoryx2::pending_response::PendingResponse;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{ServiceName, ZeroCopySend, ipc};
+use iceoryx2::sample::Sample;
+
+use crate::msg::Stamped;
+use crate::runtime::mono_now_ns;
+use crate::services::{PubSubQos, Rpc, RpcQos, SliceTopic, Topic};
+
+/// The node type of every process of the cell.
+pub type CellNode = Node<ipc::Service>;
+/// A received fixed-size sample.
+pub type Received<T> = Sample<ipc::Service, T, ()>;
+/// A received header-plus-slice sample.
+pub type ReceivedSlice<H, P> = Sample<ipc::Service, [P], H>;
+/// A request a server received and has not finished answering.
+pub type Request<Req, Rep> = ActiveRequest<ipc::Service, Req, (), Rep, ()>;
+
+/// A port could not be opened.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "cannot open the {port} of service {service}: {detail}; if another process opened it with \
+     other settings, all processes of the cell must run the same sandcell build"
+)]
+pub struct OpenError {
+    /// Service name.
+    pub service: String,
+    /// What was being opened: "service", "publisher", "event notifier", ...
+    pub port: &'static str,
+    /// iceoryx2's reason.
+    pub detail: String,
+}
+
+/// A sample or request could not be sent.
+#[derive(Debug, thiserror::Error)]
+pub enum SendError {
+    /// The payload is larger than the service's static capacity.
+    #[error(
+        "{service}: {requested} elements exceed the service's capacity of {capacity}; \
+         reduce the input (for clouds: a coarser scanner profile or a crop box)"
+    )]
+    OverCapacity {
+        /// Service name.
+        service: &'static str,
+        /// Elements asked for.
+        requested: usize,
+        /// Elements the service holds at most.
+        capacity: usize,
+    },
+    /// iceoryx2 refused to loan or send.
+    #[error("{service}: sending failed: {detail}")]
+    Transport {
+        /// Service name.
+        service: &'static str,
+        /// iceoryx2's reason.
+        detail: String,
+    },
+}
+
+/// A sample, request or reply could not be received.
+#[derive(Debug, thiserror::Error)]
+#[error("{service}: receiving failed: {detail}")]
+pub struct ReceiveError {
+    /// Service name.
+    pub service: &'static str,
+    /// iceoryx2's reason.
+    pub detail: String,
+}
+
+/// A request got no reply.
+#[derive(Debug, thiserror::Error)]
+pub enum CallError {
+    /// Sending the request failed.
+    #[error(transparent)]
+    Send(#[from] SendError),
+    /// Receiving the reply failed.
+    #[error(transparent)]
+    Receive(#[from] ReceiveError),
+    /// No reply within the timeout.
+    #[error(
+        "{service}: no reply within {timeout:?}; is the service running? (check its heartbeat)"
+    )]
+    Timeout {
+        /// Service name.
+        service: &'static str,
+        /// How long the caller waited.
+        timeout: Duration,
+    },
+}
+
+fn service_name(name: &str, port: &'static str) -> Result<ServiceName, OpenError> {
+    ServiceName::new(name).map_err(|e| OpenError {
+        service: name.to_owned(),
+        port,
+        detail: format!("{e:?}"),
+    })
+}
+
+fn open_err(service: &str, port: &'static str, detail: impl Debug) -> OpenError {
+    OpenError {
+        service: service.to_owned(),
+        port,
+        detail: format!("{detail:?}"),
+    }
+}
+
+fn open_notifier(
+    node: &CellNode,
+    name: &str,
+    max: usize,
+) -> Result<Notifier<ipc::Service>, OpenError> {
+    let event = node
+        .service_builder(&service_name(name, "event service")?)
+        .event()
+        .max_notifiers(max)
+        .max_listeners(max)
+        .max_nodes(max + 8)
+        .open_or_create()
+        .map_err(|e| open_err(name, "event service", e))?;
+    event
+        .notifier_builder()
+        .create()
+        .map_err(|e| open_err(name, "event notifier", e))
+}
+
+fn open_listener(
+    node: &CellNode,
+    name: &str,
+    max: usize,
+) -> Result<Listener<ipc::Service>, OpenError> {
+    let event = node
+        .service_builder(&service_name(name, "event service")?)
+        .event()
+        .max_notifiers(max)
+        .max_listeners(max)
+        .max_nodes(max + 8)
+        .open_or_create()
+        .map_err(|e| open_err(name, "event service", e))?;
+    event
+        .listener_builder()
+        .create()
+        .map_err(|e| open_err(name, "event listener", e))
+}
+
+/// Ports per event service: every publisher may notify every subscriber's listener.
+fn event_ports(qos: &PubSubQos) -> usize {
+    qos.max_publishers.max(qos.max_subscribers)
+}
+
+fn rpc_event_ports(qos: &RpcQos) -> usize {
+    qos.max_clients.max(qos.max_servers)
+}
+
+/// Blocks until a notification arrives or `timeout` passes; true if one arrived.
+fn wait_on(
+    listener: &Listener<ipc::Service>,
+    service: &'static str,
+    timeout: Duration,
+) -> Result<bool, ReceiveError> {
+    let mut woke = false;
+    listener
+        .timed_wait(|_| woke = true, timeout)
+        .map_err(|e| ReceiveError {
+            service,
+            detail: format!("{e:?}"),
+        })?;
+    Ok(woke)
+}
+
+fn stamp<T: Stamped>(value: &mut T, seq: u64) {
+    let stamp = value.stamp_mut();
+    stamp.seq = seq;
+    stamp.publish_mono_ns = mono_now_ns();
+}
+
+macro_rules! pubsub_builder {
+    ($node:expr, $name:expr, $payload:ty, $qos:expr) => {{
+        let qos: &PubSubQos = $qos;
+        $node
+            .service_builder(&service_name($name, "service")?)
+            .publish_subscribe::<$payload>()
+            .max_publishers(qos.max_publishers)
+            .max_subscribers(qos.max_subscribers)
+            .max_nodes(qos.max_nodes)
+            .history_size(qos.history_size)
+            .subscriber_max_buffer_size(qos.subscriber_max_buffer_size)
+            .subscriber_max_borrowed_samples(qos.subscriber_max_borrowed_samples)
+            .enable_safe_overflow(qos.safe_overflow)
+    }};
+}
+
+// ---------------------------------------------------------------------------------------------
+// Fixed-size messages
+
+/// Publishes one fixed-size message type and wakes its readers.
+#[derive(Debug)]
+pub struct Sender<T: Debug + ZeroCopySend + 'static> {
+    service: &'static str,
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+    seq: u64,
+}
+
+/// Receives one fixed-size message type.
+#[derive(Debug)]
+pub struct Receiver<T: Debug + ZeroCopySend + 'static> {
+    service: &'static str,
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+}
+
+impl<T: Debug + Copy + ZeroCopySend + Stamped + 'static> Topic<T> {
+    /// Opens a sender on this service.
+    pub fn sender(&'static self, node: &CellNode) -> Result<Sender<T>, OpenError> {
+        let service = pubsub_builder!(node, self.name, T, &self.qos)
+            .open_or_create()
+            .map_err(|e| open_err(self.name, "service", e))?;
+        let publisher = service
+            .publisher_builder()
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| open_err(self.name, "publisher", e))?;
+        let notifier = open_notifier(node, self.name, event_ports(&self.qos))?;
+        Ok(Sender {
+            service: self.name,
+            publisher,
+            notifier,
+            seq: 0,
+        })
+    }
+
+    /// Opens a receiver with a buffer of `buffer` samples (at most the QoS maximum).
+    pub fn receiver(
+        &'static self,
+        node: &CellNode,
+        buffer: usize,
+    ) -> Result<Receiver<T>, OpenError> {
+        let service = pubsub_builder!(node, self.name, T, &self.qos)
+            .open_or_create()
+            .map_err(|e| open_err(self.name, "service", e))?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(buffer.clamp(1, self.qos.subscriber_max_buffer_size))
+            .create()
+            .map_err(|e| open_err(self.name, "subscriber", e))?;
+        let listener = open_listener(node, self.name, event_ports(&self.qos))?;
+        Ok(Receiver {
+            service: self.name,
+            subscriber,
+            listener,
+        })
+    }
+}
+
+impl<T: Debug + Copy + ZeroCopySend + Stamped + 'static> Sender<T> {
+    /// Stamps `value` with the next sequence number and the publish time, sends it to every
+    /// receiver, and wakes them. Returns the sequence number.
+    pub fn send(&mut self, mut value: T) -> Result<u64, SendError> {
+        let seq = self.seq + 1;
+        stamp(&mut value, seq);
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| self.transport(e))?;
+        sample
+            .write_payload(value)
+            .send()
+            .map_err(|e| self.transport(e))?;
+        self.seq = seq;
+        self.notifier.notify().map_err(|e| self.transport(e))?;
+        Ok(seq)
+    }
+
+    /// Sequence number of the last sample sent (0: none yet).
+    pub fn last_seq(&self) -> u64 {
+        self.seq
+    }
+
+    /// Service name.
+    pub fn service(&self) -> &'static str {
+        self.service
+    }
+
+    fn transport(&self, detail: impl Debug) -> SendError {
+        SendError::Transport {
+            service: self.service,
+            detail: format!("{detail:?}"),
+        }
+    }
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Receiver<T> {
+    /// The oldest unread sample, if any.
+    pub fn receive(&self) -> Result<Option<Received<T>>, ReceiveError> {
+        self.subscriber.receive().map_err(|e| ReceiveError {
+            service: self.service,
+            detail: format!("{e:?}"),
+        })
+    }
+
+    /// Reads every unread sample and returns a copy of the newest, if any.
+    pub fn latest(&self) -> Result<Option<T>, ReceiveError> {
+        let mut newest = None;
+        while let Some(sample) = self.receive()? {
+            newest = Some(*sample.payload());
+        }
+        Ok(newest)
+    }
+
+    /// Blocks until a sender announces a sample or `timeout` passes; true if woken by a sender.
+    /// Read with [`Receiver::receive`] afterwards (and before waiting again).
+    pub fn wait(&self, timeout: Duration) -> Result<bool, ReceiveError> {
+        wait_on(&self.listener, self.service, timeout)
+    }
+
+    /// The event listener, to attach to a `WaitSet`.
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    /// Service name.
+    pub fn service(&self) -> &'static str {
+        self.service
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Header plus slice
+
+/// Publishes a header plus a slice (clouds, trajectories) and wakes its readers.
+#[derive(Debug)]
+pub struct SliceSender<H: Debug + ZeroCopySend + 'static, P: Debug + ZeroCopySend + 'static> {
+    service: &'static str,
+    capacity: usize,
+    publisher: Publisher<ipc::Service, [P], H>,
+    notifier: Notifier<ipc::Service>,
+    seq: u64,
+}
+
+/// Receives a header plus a slice.
+#[derive(Debug)]
+pub struct SliceReceiver<H: Debug + ZeroCopySend + 'static, P: Debug + ZeroCopySend + 'static> {
+    service: &'static str,
+    subscriber: Subscriber<ipc::Service, [P], H>,
+    listener: Listener<ipc::Service>,
+}
+
+impl<H, P> SliceTopic<H, P>
+where
+    H: Debug + Copy + Default + ZeroCopySend + Stamped + 'static,
+    P: Debug + Copy + Default + ZeroCopySend + 'static,
+{
+    /// Opens a sender. Its shared memory for the largest slice is allocated now.
+    pub fn sender(&'static self, node: &CellNode) -> Result<SliceSender<H, P>, OpenError> {
+        let service = pubsub_builder!(node, self.name, [P], &self.qos)
+            .user_header::<H>()
+            .open_or_create()
+            .map_err(|e| open_err(self.name, "service", e))?;
+        let publisher = service
+            .publisher_builder()
+            .initial_max_slice_len(self.qos.max_slice_len)
+            .allocation_strategy(iceoryx2::prelude::AllocationStrategy::Static)
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| open_err(self.name, "publisher", e))?;
+        let notifier = open_notifier(node, self.name, event_ports(&self.qos))?;
+        Ok(SliceSender {
+            service: self.name,
+            capacity: self.qos.max_slice_len,
+            publisher,
+            notifier,
+            seq: 0,
+        })
+    }
+
+    /// Opens a receiver with a buffer of `buffer` samples (at most the QoS maximum).
+    pub fn receiver(
+        &'static self,
+        node: &CellNode,
+        buffer: usize,
+    ) -> Result<SliceReceiver<H, P>, OpenError> {
+        let service = pubsub_builder!(node, self.name, [P], &self.qos)
+            .user_header::<H>()
+            .open_or_create()
+            .map_err(|e| open_err(self.name, "service", e))?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(buffer.clamp(1, self.qos.subscriber_max_buffer_size))
+            .create()
+            .map_err(|e| open_err(self.name, "subscriber", e))?;
+        let listener = open_listener(node, self.name, event_ports(&self.qos))?;
+        Ok(SliceReceiver {
+            service: self.name,
+            subscriber,
+            listener,
+        })
+    }
+}
+
+/// A sample loaned from a [`SliceSender`], to be filled in place.
+pub struct SliceLoan<'a, H, P>
+where
+    H: Debug + Copy + Default + ZeroCopySend + Stamped + 'static,
+    P: Debug + Copy + ZeroCopySend + 'static,
+{
+    sender: &'a mut SliceSender<H, P>,
+    sample:
+        iceoryx2::sample_mut_uninit::SampleMutUninit<ipc::Service, [core::mem::MaybeUninit<P>], H>,
+}
+
+impl<H, P> SliceSender<H, P>
+where
+    H: Debug + Copy + Default + ZeroCopySend + Stamped + 'static,
+    P: Debug + Copy + ZeroCopySend + 'static,
+{
+    /// Loans a sample of `len` elements in shared memory. Fails with
+    /// [`SendError::OverCapacity`] when `len` is above the service's capacity.
+    pub fn loan(&mut self, len: usize) -> Result<SliceLoan<'_, H, P>, SendError> {
+        if len > self.capacity {
+            return Err(SendError::OverCapacity {
+                service: self.service,
+                requested: len,
+                capacity: self.capacity,
+            });
+        }
+        let sample = self
+            .publisher
+            .loan_slice_uninit(len)
+            .map_err(|e| self.transport(e))?;
+        Ok(SliceLoan {
+            sender: self,
+            sample,
+        })
+    }
+
+    /// Writes `len` elements produced by `element(i)` straight into shared memory (no copy in
+    /// the sender's own memory), then stamps and sends `header` and wakes the readers.
+    pub fn send_from_fn(
+        &mut self,
+        header: H,
+        len: usize,
+        element: impl FnMut(usize) -> P,
+    ) -> Result<u64, SendError> {
+        self.loan(len)?.send_from_fn(header, element)
+    }
+
+    /// Copies `elements` into shared memory, then stamps and sends `header` and wakes the
+    /// readers.
+    pub fn send_from_slice(&mut self, header: H, elements: &[P]) -> Result<u64, SendError> {
+        let mut loan = self.loan(elements.len())?;
+        // SAFETY: `MaybeUninit<P>` has the layout of `P`.
+        let source = unsafe {
+            core::slice::from_raw_parts(
+                elements.as_ptr().cast::<core::mem::MaybeUninit<P>>(),
+                elements.len(),
+            )
+        };
+        loan.elements_mut().copy_from_slice(source);
+        // SAFETY: every element was written on the line above.
+        unsafe { loan.send_assume_init(header) }
+    }
+
+    /// Most elements one sample holds.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Sequence number of the last sample sent (0: none yet).
+    pub fn last_seq(&self) -> u64 {
+        self.seq
+    }
+
+    /// Service name.
+    pub fn service(&self) -> &'static str {
+        self.service
+    }
+
+    fn transport(&self, detail: impl Debug) -> SendError {
+        SendError::Transport {
+            service: self.service,
+            detail: format!("{detail:?}"),
+        }
+    }
+}
+
+impl<H, P> Debug for SliceLoan<'_, H, P>
+where
+    H: Debug + Copy + Default + ZeroCopySend + Stamped + 'static,
+    P: Debug + Copy + ZeroCopySend + 'static,
+{
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("SliceLoan")
+            .field("service", &self.sender.service)
+            .field("len", &self.sample.payload().len())
+            .finish()
+    }
+}
+
+impl<H, P> SliceLoan<'_, H, P>
+where
+    H: Debug + Copy + Default + ZeroCopySend + Stamped + 'static,
+    P: Debug + Copy + ZeroCopySend + 'static,
+{
+    /// The loaned elements, in shared memory.
+    pub fn elements_mut(&mut self) -> &mut [core::mem::MaybeUninit<P>] {
+        self.sample.payload_mut()
+    }
+
+    /// Fills every element with `element(i)`, then stamps and sends `header`.
+    pub fn send_from_fn(
+        self,
+        header: H,
+        element: impl FnMut(usize) -> P,
+    ) -> Result<u64, SendError> {
+        let SliceLoan { sender, sample } = self;
+        let sample = sample.write_from_fn(element);
+        finish_slice(sender, sample, header)
+    }
+
+    /// Stamps and sends `header` with the elements as they are.
+    ///
+    /// # Safety
+    /// Every element must be initialised: written through [`SliceLoan::elements_mut`], or
+    /// written by this sender into the same shared-memory chunk when it was loaned before (the
+    /// chunk is this publisher's own memory; subscribers only read it).
+    pub unsafe fn send_assume_init(self, header: H) -> Result<u64, SendError> {
+        let SliceLoan { sender, sample } = self;
+        // SAFETY: guaranteed by the caller.
+        let sample = unsafe { sample.assume_init() };
+        finish_slice(sender, sample, header)
+    }
+}
+
+/// Stamps the header at the moment of sending, sends, and wakes the readers.
+fn finish_slice<H, P>(
+    sender: &mut SliceSender<H, P>,
+    mut sample: iceoryx2::sample_mut::SampleMut<ipc::Service, [P], H>,
+    mut header: H,
+) -> Result<u64, SendError>
+where
+    H: Debug + Copy + Default + ZeroCopySend + Stamped + 'static,
+    P: Debug + Copy + ZeroCopySend + 'static,
+{
+    let seq = sender.seq + 1;
+    stamp(&mut header, seq);
+    *sample.user_header_mut() = header;
+    sample.send().map_err(|e| sender.transport(e))?;
+    sender.seq = seq;
+    sender.notifier.notify().map_err(|e| sender.transport(e))?;
+    Ok(seq)
+}
+
+impl<H, P> SliceReceiver<H, P>
+where
+    H: Debug + Copy + ZeroCopySend + 'static,
+    P: Debug + Copy + ZeroCopySend + 'static,
+{
+    /// The oldest unread sample, if any: `user_header()` is the header, `payload()` the slice.
+    pub fn receive(&self) -> Result<Option<ReceivedSlice<H, P>>, ReceiveError> {
+        self.subscriber.receive().map_err(|e| ReceiveError {
+            service: self.service,
+            detail: format!("{e:?}"),
+        })
+    }
+
+    /// Blocks until a sender announces a sample or `timeout` passes; true if woken by a sender.
+    pub fn wait(&self, timeout: Duration) -> Result<bool, ReceiveError> {
+        wait_on(&self.listener, self.service, timeout)
+    }
+
+    /// The event listener, to attach to a `WaitSet`.
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Request-response
+
+/// Sends requests to one service and waits for its replies.
+#[derive(Debug)]
+pub struct Client<Req: Debug + ZeroCopySend + 'static, Rep: Debug + ZeroCopySend + 'static> {
+    service: &'static str,
+    client: iceoryx2::port::client::Client<ipc::Service, Req, (), Rep, ()>,
+    request_notifier: Notifier<ipc::Service>,
+    reply_listener: Listener<ipc::Service>,
+}
+
+/// Answers the requests of one service.
+#[derive(Debug)]
+pub struct Server<Req: Debug + ZeroCopySend + 'static, Rep: Debug + ZeroCopySend + 'static> {
+    service: &'static str,
+    server: iceoryx2::port::server::Server<ipc::Service, Req, (), Rep, ()>,
+    request_listener: Listener<ipc::Service>,
+    reply_notifier: Notifier<ipc::Service>,
+}
+
+/// A request in flight: its replies arrive here.
+#[derive(Debug)]
+pub struct Pending<Req: Debug + ZeroCopySend + 'static, Rep: Debug + ZeroCopySend + 'static> {
+    service: &'static str,
+    inner: PendingResponse<ipc::Service, Req, (), Rep, ()>,
+}
+
+macro_rules! rpc_builder {
+    ($node:expr, $name:expr, $req:ty, $rep:ty, $qos:expr) => {{
+        let qos: &RpcQos = $qos;
+        $node
+            .service_builder(&service_name($name, "service")?)
+            .request_response::<$req, $rep>()
+            .max_clients(qos.max_clients)
+            .max_servers(qos.max_servers)
+            .max_nodes(qos.max_nodes)
+            .max_active_requests_per_client(qos.max_active_requests_per_client)
+            .max_response_buffer_size(qos.max_response_buffer_size)
+            .enable_safe_overflow_for_requests(false)
+            .enable_safe_overflow_for_responses(false)
+            .open_or_create()
+            .map_err(|e| open_err($name, "service", e))?
+    }};
+}
+
+impl<Req, Rep> Rpc<Req, Rep>
+where
+    Req: Debug + Copy + ZeroCopySend + 'static,
+    Rep: Debug + Copy + ZeroCopySend + 'static,
+{
+    /// Opens a client.
+    pub fn client(&'static self, node: &CellNode) -> Result<Client<Req, Rep>, OpenError> {
+        let service = rpc_builder!(node, self.name, Req, Rep, &self.qos);
+        let client = service
+            .client_builder()
+            .create()
+            .map_err(|e| open_err(self.name, "client", e))?;
+        let ports = rpc_event_ports(&self.qos);
+        Ok(Client {
+            service: self.name,
+            client,
+            request_notifier: open_notifier(node, self.name, ports)?,
+            reply_listener: open_listener(node, &self.reply_event_name(), ports)?,
+        })
+    }
+
+    /// Opens a server.
+    pub fn server(&'static self, node: &CellNode) -> Result<Server<Req, Rep>, OpenError> {
+        let service = rpc_builder!(node, self.name, Req, Rep, &self.qos);
+        let server = service
+            .server_builder()
+            .create()
+            .map_err(|e| open_err(self.name, "server", e))?;
+        let ports = rpc_event_ports(&self.qos);
+        Ok(Server {
+            service: self.name,
+            server,
+            request_listener: open_listener(node, self.name, ports)?,
+            reply_notifier: open_notifier(node, &self.reply_event_name(), ports)?,
+        })
+    }
+}
+
+impl<Req, Rep> Client<Req, Rep>
+where
+    Req: Debug + Copy + ZeroCopySend + 'static,
+    Rep: Debug + Copy + ZeroCopySend + 'static,
+{
+    /// Sends a request and wakes the server; the replies arrive on the returned [`Pending`].
+    pub fn request(&self, request: Req) -> Result<Pending<Req, Rep>, SendError> {
+        let transport = |e: &dyn Debug| SendError::Transport {
+            service: self.service,
+            detail: format!("{e:?}"),
+        };
+        let inner = self.client.send_copy(request).map_err(|e| transport(&e))?;
+        self.request_notifier.notify().map_err(|e| transport(&e))?;
+        Ok(Pending {
+            service: self.service,
+            inner,
+        })
+    }
+
+    /// Sends a request and waits up to `timeout` for its first reply.
+    pub fn call(&self, request: Req, timeout: Duration) -> Result<Rep, CallError> {
+        let pending = self.request(request)?;
+        self.wait_reply(&pending, timeout)
+    }
+
+    /// Waits up to `timeout` for the next reply to `pending`.
+    pub fn wait_reply(
+        &self,
+        pending: &Pending<Req, Rep>,
+        timeout: Duration,
+    ) -> Result<Rep, CallError> {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            if let Some(reply) = pending.receive()? {
+                return Ok(reply);
+            }
+            let now = std::time::Instant::now();
+            if now >= deadline {
+                return Err(CallError::Timeout {
+                    service: self.service,
+                    timeout,
+                });
+            }
+            wait_on(&self.reply_listener, self.service, deadline - now)?;
+        }
+    }
+}
+
+impl<Req, Rep> Pending<Req, Rep>
+where
+    Req: Debug + Copy + ZeroCopySend + 'static,
+    Rep: Debug + Copy + ZeroCopySend + 'static,
+{
+    /// The next reply, if one arrived.
+    pub fn receive(&self) -> Result<Option<Rep>, ReceiveError> {
+        self.inner
+            .receive()
+            .map(|reply| reply.map(|r| *r.payload()))
+            .map_err(|e| ReceiveError {
+                service: self.service,
+                detail: format!("{e:?}"),
+            })
+    }
+
+    /// True while a server is connected to answer it.
+    pub fn is_connected(&self) -> bool {
+        self.inner.is_connected()
+    }
+}
+
+impl<Req, Rep> Server<Req, Rep>
+where
+    Req: Debug + Copy + ZeroCopySend + 'static,
+    Rep: Debug + Copy + ZeroCopySend + 'static,
+{
+    /// The oldest unanswered request, if any. Keep it until its last reply is sent.
+    pub fn receive(&self) -> Result<Option<Request<Req, Rep>>, ReceiveError> {
+        self.server.receive().map_err(|e| ReceiveError {
+            service: self.service,
+            detail: format!("{e:?}"),
+        })
+    }
+
+    /// Sends one reply to `request` and wakes the clients.
+    pub fn reply(&self, request: &Request<Req, Rep>, reply: Rep) -> Result<(), SendError> {
+        let transport = |e: &dyn Debug| SendError::Transport {
+            service: self.service,
+            detail: format!("{e:?}"),
+        };
+        request.send_copy(reply).map_err(|e| transport(&e))?;
+        self.reply_notifier.notify().map_err(|e| transport(&e))?;
+        Ok(())
+    }
+
+    /// Blocks until a client announces a request or `timeout` passes; true if woken by one.
+    pub fn wait(&self, timeout: Duration) -> Result<bool, ReceiveError> {
+        wait_on(&self.request_listener, self.service, timeout)
+    }
+
+    /// The event listener, to attach to a `WaitSet`.
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.request_listener
+    }
+}

@@ -1,0 +1,24 @@
+//! `tracing` set-up, the same for every process.
+
+use tracing_subscriber::EnvFilter;
+
+/// Environment variable with the log filter (`tracing_subscriber` syntax, e.g.
+/// `info,sandcell_ipc=debug`); default `info`.
+pub const LOG_ENV: &str = "SANDCELL_LOG";
+
+/// Sends this process's logs to stderr, each line tagged with the process's service name (the
+/// supervisor keeps every service's stderr in its own log file). Calling it again is harmless.
+pub fn init_logging(service: &str) {
+    let filter = EnvFilter::try_from_env(LOG_ENV).unwrap_or_else(|_| EnvFilter::new("info"));
+    let installed = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init()
+        .is_ok();
+    // iceoryx2 logs through its own logger; keep it to warnings and above unless asked.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
+    if installed {
+        tracing::debug!(service, "logging started");
+    }
+}
