@@ -58,18 +58,11 @@ impl Domain {
     pub fn new(name: &str) -> Result<Self, DomainError> {
         let valid = !name.is_empty()
             && name.len() <= MAX_DOMAIN_LEN
-            && name
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+            && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
         if !valid {
-            return Err(DomainError::InvalidName {
-                name: name.to_owned(),
-            });
+            return Err(DomainError::InvalidName { name: name.to_owned() });
         }
-        Ok(Self {
-            name: name.to_owned(),
-            root: None,
-        })
+        Ok(Self { name: name.to_owned(), root: None })
     }
 
     /// The same domain with its non-shared-memory files (service descriptions, node records,
@@ -203,13 +196,7 @@ mod tests {
     #[test]
     fn accepts_plain_names_and_rejects_others() {
         assert!(Domain::new("cell_1-a").is_ok());
-        for bad in [
-            "",
-            "with space",
-            "slash/",
-            "dot.",
-            &"x".repeat(MAX_DOMAIN_LEN + 1),
-        ] {
+        for bad in ["", "with space", "slash/", "dot.", &"x".repeat(MAX_DOMAIN_LEN + 1)] {
             let error = Domain::new(bad).unwrap_err();
             assert!(error.to_string().contains("SANDCELL_DOMAIN"), "{error}");
         }
@@ -219,23 +206,14 @@ mod tests {
     fn prefix_names_the_domain() {
         let domain = Domain::new("line3").unwrap();
         assert_eq!(domain.prefix(), "iox2_sc_line3_");
-        assert_eq!(
-            domain.iceoryx2_config().global.prefix.to_string(),
-            "iox2_sc_line3_"
-        );
+        assert_eq!(domain.iceoryx2_config().global.prefix.to_string(), "iox2_sc_line3_");
     }
 
     #[test]
     fn root_must_be_absolute() {
         assert!(Domain::new("a").unwrap().with_root("relative/dir").is_err());
-        let domain = Domain::new("a")
-            .unwrap()
-            .with_root("/tmp/sandcell-ipc")
-            .unwrap();
+        let domain = Domain::new("a").unwrap().with_root("/tmp/sandcell-ipc").unwrap();
         assert_eq!(domain.root_dir(), PathBuf::from("/tmp/sandcell-ipc/"));
-        assert_eq!(
-            domain.iceoryx2_config().global.root_path().to_string(),
-            "/tmp/sandcell-ipc/"
-        );
+        assert_eq!(domain.iceoryx2_config().global.root_path().to_string(), "/tmp/sandcell-ipc/");
     }
 }

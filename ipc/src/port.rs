@@ -126,11 +126,7 @@ fn service_name(name: &str, port: &'static str) -> Result<ServiceName, OpenError
 }
 
 fn open_err(service: &str, port: &'static str, detail: impl Debug) -> OpenError {
-    OpenError {
-        service: service.to_owned(),
-        port,
-        detail: format!("{detail:?}"),
-    }
+    OpenError { service: service.to_owned(), port, detail: format!("{detail:?}") }
 }
 
 fn open_notifier(
@@ -146,10 +142,7 @@ fn open_notifier(
         .max_nodes(max + 8)
         .open_or_create()
         .map_err(|e| open_err(name, "event service", e))?;
-    event
-        .notifier_builder()
-        .create()
-        .map_err(|e| open_err(name, "event notifier", e))
+    event.notifier_builder().create().map_err(|e| open_err(name, "event notifier", e))
 }
 
 fn open_listener(
@@ -165,10 +158,7 @@ fn open_listener(
         .max_nodes(max + 8)
         .open_or_create()
         .map_err(|e| open_err(name, "event service", e))?;
-    event
-        .listener_builder()
-        .create()
-        .map_err(|e| open_err(name, "event listener", e))
+    event.listener_builder().create().map_err(|e| open_err(name, "event listener", e))
 }
 
 /// Ports per event service: every publisher may notify every subscriber's listener.
@@ -189,10 +179,7 @@ fn wait_on(
     let mut woke = false;
     listener
         .timed_wait(|_| woke = true, timeout)
-        .map_err(|e| ReceiveError {
-            service,
-            detail: format!("{e:?}"),
-        })?;
+        .map_err(|e| ReceiveError { service, detail: format!("{e:?}") })?;
     Ok(woke)
 }
 
@@ -250,12 +237,7 @@ impl<T: Debug + Copy + ZeroCopySend + Stamped + 'static> Topic<T> {
             .create()
             .map_err(|e| open_err(self.name, "publisher", e))?;
         let notifier = open_notifier(node, self.name, event_ports(&self.qos))?;
-        Ok(Sender {
-            service: self.name,
-            publisher,
-            notifier,
-            seq: 0,
-        })
+        Ok(Sender { service: self.name, publisher, notifier, seq: 0 })
     }
 
     /// Opens a receiver with a buffer of `buffer` samples (at most the QoS maximum).
@@ -273,11 +255,7 @@ impl<T: Debug + Copy + ZeroCopySend + Stamped + 'static> Topic<T> {
             .create()
             .map_err(|e| open_err(self.name, "subscriber", e))?;
         let listener = open_listener(node, self.name, event_ports(&self.qos))?;
-        Ok(Receiver {
-            service: self.name,
-            subscriber,
-            listener,
-        })
+        Ok(Receiver { service: self.name, subscriber, listener })
     }
 }
 
@@ -287,14 +265,8 @@ impl<T: Debug + Copy + ZeroCopySend + Stamped + 'static> Sender<T> {
     pub fn send(&mut self, mut value: T) -> Result<u64, SendError> {
         let seq = self.seq + 1;
         stamp(&mut value, seq);
-        let sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(|e| self.transport(e))?;
-        sample
-            .write_payload(value)
-            .send()
-            .map_err(|e| self.transport(e))?;
+        let sample = self.publisher.loan_uninit().map_err(|e| self.transport(e))?;
+        sample.write_payload(value).send().map_err(|e| self.transport(e))?;
         self.seq = seq;
         self.notifier.notify().map_err(|e| self.transport(e))?;
         Ok(seq)
@@ -311,20 +283,16 @@ impl<T: Debug + Copy + ZeroCopySend + Stamped + 'static> Sender<T> {
     }
 
     fn transport(&self, detail: impl Debug) -> SendError {
-        SendError::Transport {
-            service: self.service,
-            detail: format!("{detail:?}"),
-        }
+        SendError::Transport { service: self.service, detail: format!("{detail:?}") }
     }
 }
 
 impl<T: Debug + Copy + ZeroCopySend + 'static> Receiver<T> {
     /// The oldest unread sample, if any.
     pub fn receive(&self) -> Result<Option<Received<T>>, ReceiveError> {
-        self.subscriber.receive().map_err(|e| ReceiveError {
-            service: self.service,
-            detail: format!("{e:?}"),
-        })
+        self.subscriber
+            .receive()
+            .map_err(|e| ReceiveError { service: self.service, detail: format!("{e:?}") })
     }
 
     /// Reads every unread sample and returns a copy of the newest, if any.
@@ -418,11 +386,7 @@ where
             .create()
             .map_err(|e| open_err(self.name, "subscriber", e))?;
         let listener = open_listener(node, self.name, event_ports(&self.qos))?;
-        Ok(SliceReceiver {
-            service: self.name,
-            subscriber,
-            listener,
-        })
+        Ok(SliceReceiver { service: self.name, subscriber, listener })
     }
 }
 
@@ -452,14 +416,8 @@ where
                 capacity: self.capacity,
             });
         }
-        let sample = self
-            .publisher
-            .loan_slice_uninit(len)
-            .map_err(|e| self.transport(e))?;
-        Ok(SliceLoan {
-            sender: self,
-            sample,
-        })
+        let sample = self.publisher.loan_slice_uninit(len).map_err(|e| self.transport(e))?;
+        Ok(SliceLoan { sender: self, sample })
     }
 
     /// Writes `len` elements produced by `element(i)` straight into shared memory (no copy in
@@ -505,10 +463,7 @@ where
     }
 
     fn transport(&self, detail: impl Debug) -> SendError {
-        SendError::Transport {
-            service: self.service,
-            detail: format!("{detail:?}"),
-        }
+        SendError::Transport { service: self.service, detail: format!("{detail:?}") }
     }
 }
 
@@ -586,10 +541,9 @@ where
 {
     /// The oldest unread sample, if any: `user_header()` is the header, `payload()` the slice.
     pub fn receive(&self) -> Result<Option<ReceivedSlice<H, P>>, ReceiveError> {
-        self.subscriber.receive().map_err(|e| ReceiveError {
-            service: self.service,
-            detail: format!("{e:?}"),
-        })
+        self.subscriber
+            .receive()
+            .map_err(|e| ReceiveError { service: self.service, detail: format!("{e:?}") })
     }
 
     /// Blocks until a sender announces a sample or `timeout` passes; true if woken by a sender.
@@ -657,10 +611,8 @@ where
     /// Opens a client.
     pub fn client(&'static self, node: &CellNode) -> Result<Client<Req, Rep>, OpenError> {
         let service = rpc_builder!(node, self.name, Req, Rep, &self.qos);
-        let client = service
-            .client_builder()
-            .create()
-            .map_err(|e| open_err(self.name, "client", e))?;
+        let client =
+            service.client_builder().create().map_err(|e| open_err(self.name, "client", e))?;
         let ports = rpc_event_ports(&self.qos);
         Ok(Client {
             service: self.name,
@@ -673,10 +625,8 @@ where
     /// Opens a server.
     pub fn server(&'static self, node: &CellNode) -> Result<Server<Req, Rep>, OpenError> {
         let service = rpc_builder!(node, self.name, Req, Rep, &self.qos);
-        let server = service
-            .server_builder()
-            .create()
-            .map_err(|e| open_err(self.name, "server", e))?;
+        let server =
+            service.server_builder().create().map_err(|e| open_err(self.name, "server", e))?;
         let ports = rpc_event_ports(&self.qos);
         Ok(Server {
             service: self.name,
@@ -700,10 +650,7 @@ where
         };
         let inner = self.client.send_copy(request).map_err(|e| transport(&e))?;
         self.request_notifier.notify().map_err(|e| transport(&e))?;
-        Ok(Pending {
-            service: self.service,
-            inner,
-        })
+        Ok(Pending { service: self.service, inner })
     }
 
     /// Sends a request and waits up to `timeout` for its first reply.
@@ -725,10 +672,7 @@ where
             }
             let now = std::time::Instant::now();
             if now >= deadline {
-                return Err(CallError::Timeout {
-                    service: self.service,
-                    timeout,
-                });
+                return Err(CallError::Timeout { service: self.service, timeout });
             }
             wait_on(&self.reply_listener, self.service, deadline - now)?;
         }
@@ -745,10 +689,7 @@ where
         self.inner
             .receive()
             .map(|reply| reply.map(|r| *r.payload()))
-            .map_err(|e| ReceiveError {
-                service: self.service,
-                detail: format!("{e:?}"),
-            })
+            .map_err(|e| ReceiveError { service: self.service, detail: format!("{e:?}") })
     }
 
     /// True while a server is connected to answer it.
@@ -764,10 +705,9 @@ where
 {
     /// The oldest unanswered request, if any. Keep it until its last reply is sent.
     pub fn receive(&self) -> Result<Option<Request<Req, Rep>>, ReceiveError> {
-        self.server.receive().map_err(|e| ReceiveError {
-            service: self.service,
-            detail: format!("{e:?}"),
-        })
+        self.server
+            .receive()
+            .map_err(|e| ReceiveError { service: self.service, detail: format!("{e:?}") })
     }
 
     /// Sends one reply to `request` and wakes the clients.

@@ -166,31 +166,19 @@ pub struct Rpc<Req: 'static, Rep: 'static> {
 
 impl<T> Topic<T> {
     const fn new(name: &'static str, qos: PubSubQos) -> Self {
-        Self {
-            name,
-            qos,
-            payload: PhantomData,
-        }
+        Self { name, qos, payload: PhantomData }
     }
 }
 
 impl<H, P> SliceTopic<H, P> {
     const fn new(name: &'static str, qos: PubSubQos) -> Self {
-        Self {
-            name,
-            qos,
-            payload: PhantomData,
-        }
+        Self { name, qos, payload: PhantomData }
     }
 }
 
 impl<Req, Rep> Rpc<Req, Rep> {
     const fn new(name: &'static str, qos: RpcQos) -> Self {
-        Self {
-            name,
-            qos,
-            payload: PhantomData,
-        }
+        Self { name, qos, payload: PhantomData }
     }
 
     /// Name of the event service replies are announced on.
@@ -352,28 +340,11 @@ mod tests {
         names.sort_unstable();
         names.dedup();
         assert_eq!(names.len(), catalogue.len());
-        assert!(
-            catalogue
-                .iter()
-                .all(|info| info.name.starts_with("sandcell/"))
-        );
-        assert!(
-            catalogue
-                .iter()
-                .all(|info| info.payload.starts_with("sandcell/"))
-        );
-        assert_eq!(
-            lookup(JOINT_STATE.name).unwrap().payload,
-            "sandcell/JointState"
-        );
-        assert_eq!(
-            lookup(SCANNER_CLOUD.name).unwrap().element,
-            "sandcell/Point"
-        );
-        assert_eq!(
-            lookup(PLANNER_COMMAND.name).unwrap().element,
-            "sandcell/PlannerReply"
-        );
+        assert!(catalogue.iter().all(|info| info.name.starts_with("sandcell/")));
+        assert!(catalogue.iter().all(|info| info.payload.starts_with("sandcell/")));
+        assert_eq!(lookup(JOINT_STATE.name).unwrap().payload, "sandcell/JointState");
+        assert_eq!(lookup(SCANNER_CLOUD.name).unwrap().element, "sandcell/Point");
+        assert_eq!(lookup(PLANNER_COMMAND.name).unwrap().element, "sandcell/PlannerReply");
         assert!(lookup("sandcell/none").is_none());
     }
 }

@@ -18,11 +18,7 @@ impl TestDomain {
     pub fn new(tag: &str) -> Self {
         static COUNTER: AtomicU32 = AtomicU32::new(0);
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let tag: String = tag
-            .chars()
-            .filter(|c| c.is_ascii_alphanumeric())
-            .take(16)
-            .collect();
+        let tag: String = tag.chars().filter(|c| c.is_ascii_alphanumeric()).take(16).collect();
         let name = format!("t{}{}x{}", tag, std::process::id(), n);
         let root = std::env::temp_dir().join(format!("sandcell-{name}"));
         let domain = Domain::new(&name)
@@ -53,20 +49,12 @@ impl TestDomain {
 impl Drop for TestDomain {
     fn drop(&mut self) {
         for (path, error) in self.domain.remove_all_resources() {
-            eprintln!(
-                "test domain {}: cannot remove {}: {error}",
-                self.domain.name(),
-                path.display()
-            );
+            tracing::warn!(domain = self.domain.name(), path = %path.display(), %error, "cannot remove");
         }
         if let Err(error) = std::fs::remove_dir_all(&self.root)
             && error.kind() != std::io::ErrorKind::NotFound
         {
-            eprintln!(
-                "test domain {}: cannot remove {}: {error}",
-                self.domain.name(),
-                self.root.display()
-            );
+            tracing::warn!(domain = self.domain.name(), path = %self.root.display(), %error, "cannot remove");
         }
     }
 }

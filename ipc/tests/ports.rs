@@ -18,10 +18,7 @@ fn samples_arrive_in_order_with_sequence_numbers_and_wake_the_reader() {
         let reader = WRENCH.receiver(&node, 64).unwrap();
         let mut writer = WRENCH.sender(&node).unwrap();
         for i in 0..50 {
-            let sample = WrenchSample {
-                sensor_sequence: i,
-                ..Default::default()
-            };
+            let sample = WrenchSample { sensor_sequence: i, ..Default::default() };
             assert_eq!(writer.send(sample).unwrap(), i + 1);
         }
         assert!(
@@ -30,20 +27,13 @@ fn samples_arrive_in_order_with_sequence_numbers_and_wake_the_reader() {
         );
         let mut seqs = vec![];
         while let Some(sample) = reader.receive().unwrap() {
-            assert_eq!(
-                sample.payload().sensor_sequence + 1,
-                sample.payload().stamp.seq
-            );
+            assert_eq!(sample.payload().sensor_sequence + 1, sample.payload().stamp.seq);
             assert!(sample.payload().stamp.publish_mono_ns > 0);
             seqs.push(sample.payload().stamp.seq);
         }
         assert_eq!(seqs, (1..=50).collect::<Vec<_>>());
     }
-    assert!(
-        test.domain().leftovers().is_empty(),
-        "left: {:?}",
-        test.domain().leftovers()
-    );
+    assert!(test.domain().leftovers().is_empty(), "left: {:?}", test.domain().leftovers());
 }
 
 #[test]
@@ -69,9 +59,8 @@ fn a_cloud_above_capacity_is_refused_with_the_numbers() {
     let node = create_node("scanner", test.domain()).unwrap();
     let mut clouds = SCANNER_CLOUD.sender(&node).unwrap();
     let too_many = clouds.capacity() + 1;
-    let error = clouds
-        .send_from_fn(CloudHeader::default(), too_many, |_| Point::default())
-        .unwrap_err();
+    let error =
+        clouds.send_from_fn(CloudHeader::default(), too_many, |_| Point::default()).unwrap_err();
     assert!(matches!(error, SendError::OverCapacity { requested, .. } if requested == too_many));
     assert!(error.to_string().contains("2500000"), "{error}");
 }
@@ -82,18 +71,8 @@ fn clouds_arrive_whole_with_their_header() {
     let node = create_node("scanner", test.domain()).unwrap();
     let reader = SCANNER_CLOUD.receiver(&node, 2).unwrap();
     let mut clouds = SCANNER_CLOUD.sender(&node).unwrap();
-    let header = CloudHeader {
-        cloud_id: 7,
-        view_index: 2,
-        view_count: 9,
-        ..Default::default()
-    };
-    clouds
-        .send_from_fn(header, 1000, |i| Point {
-            x: i as f32,
-            ..Default::default()
-        })
-        .unwrap();
+    let header = CloudHeader { cloud_id: 7, view_index: 2, view_count: 9, ..Default::default() };
+    clouds.send_from_fn(header, 1000, |i| Point { x: i as f32, ..Default::default() }).unwrap();
     let sample = reader.receive().unwrap().expect("cloud");
     assert_eq!(sample.user_header().cloud_id, 7);
     assert_eq!(sample.user_header().view_index, 2);
@@ -108,25 +87,11 @@ fn a_request_gets_its_reply() {
     let node = create_node("robot", test.domain()).unwrap();
     let server = ROBOT_COMMAND.server(&node).unwrap();
     let client = ROBOT_COMMAND.client(&node).unwrap();
-    let pending = client
-        .request(DeviceRequest {
-            request_id: 42,
-            op: 1,
-            arg: 0,
-        })
-        .unwrap();
+    let pending = client.request(DeviceRequest { request_id: 42, op: 1, arg: 0 }).unwrap();
     assert!(server.wait(Duration::from_millis(100)).unwrap());
     let request = server.receive().unwrap().expect("request");
     assert_eq!(request.payload().request_id, 42);
-    server
-        .reply(
-            &request,
-            DeviceReply {
-                request_id: 42,
-                status: ReplyStatus::ok(),
-            },
-        )
-        .unwrap();
+    server.reply(&request, DeviceReply { request_id: 42, status: ReplyStatus::ok() }).unwrap();
     let reply = client.wait_reply(&pending, Duration::from_secs(1)).unwrap();
     assert_eq!(reply.request_id, 42);
     assert!(reply.status.is_ok());

@@ -39,18 +39,12 @@ pub struct ReplyStatus {
 impl ReplyStatus {
     /// Success.
     pub fn ok() -> Self {
-        Self {
-            code: ReplyCode::Ok.code(),
-            message: MessageText::empty(),
-        }
+        Self { code: ReplyCode::Ok.code(), message: MessageText::empty() }
     }
 
     /// A failure of class `code` with a message.
     pub fn error(code: ReplyCode, message: &str) -> Self {
-        Self {
-            code: code.code(),
-            message: MessageText::new(message),
-        }
+        Self { code: code.code(), message: MessageText::new(message) }
     }
 
     /// The decoded [`ReplyCode`]; `None` for an unknown code.

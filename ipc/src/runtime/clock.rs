@@ -5,10 +5,7 @@ use core::cell::Cell;
 /// `CLOCK_MONOTONIC` in ns: the same clock in every process of the host, so stamps taken in one
 /// process can be compared in another.
 pub fn mono_now_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
@@ -49,10 +46,7 @@ pub struct CellClock {
 impl CellClock {
     /// A clock in `mode`.
     pub fn new(mode: ClockMode) -> Self {
-        Self {
-            mode,
-            observed_ns: Cell::new(0),
-        }
+        Self { mode, observed_ns: Cell::new(0) }
     }
 
     /// The mode.
@@ -103,12 +97,7 @@ impl Ticker {
     /// A ticker whose first deadline is one period from now.
     pub fn new(period_ns: u64) -> Self {
         assert!(period_ns > 0, "a ticker needs a positive period");
-        Self {
-            period_ns,
-            next_ns: mono_now_ns() + period_ns,
-            number: 0,
-            missed_total: 0,
-        }
+        Self { period_ns, next_ns: mono_now_ns() + period_ns, number: 0, missed_total: 0 }
     }
 
     /// Sleeps until the next deadline.
@@ -139,11 +128,7 @@ impl Ticker {
         self.number += 1 + missed;
         self.missed_total += missed;
         self.next_ns = deadline + (1 + missed) * self.period_ns;
-        Tick {
-            number: self.number,
-            late_ns,
-            missed,
-        }
+        Tick { number: self.number, late_ns, missed }
     }
 
     /// Missed ticks since the ticker started.

@@ -52,12 +52,7 @@ pub struct RuntimeOptions {
 impl RuntimeOptions {
     /// A process without real-time needs, in realtime clock mode.
     pub fn new(service: &str, domain: Domain) -> Self {
-        Self {
-            service: service.to_owned(),
-            domain,
-            clock: ClockMode::Realtime,
-            realtime: None,
-        }
+        Self { service: service.to_owned(), domain, clock: ClockMode::Realtime, realtime: None }
     }
 }
 

@@ -15,11 +15,7 @@ pub struct RealtimeConfig {
 
 impl Default for RealtimeConfig {
     fn default() -> Self {
-        Self {
-            enabled: true,
-            priority: 50,
-            lock_memory: true,
-        }
+        Self { enabled: true, priority: 50, lock_memory: true }
     }
 }
 
@@ -38,11 +34,7 @@ pub struct RealtimeStatus {
 /// and logs one line saying what it got. Failing to get real-time scheduling is not an error:
 /// the process runs on under normal scheduling and its heartbeat counts the missed ticks.
 pub fn enable_realtime(config: &RealtimeConfig) -> RealtimeStatus {
-    let mut status = RealtimeStatus {
-        fifo_priority: None,
-        memory_locked: false,
-        problems: vec![],
-    };
+    let mut status = RealtimeStatus { fifo_priority: None, memory_locked: false, problems: vec![] };
     if !config.enabled {
         tracing::info!("real-time scheduling off by config; running under normal scheduling");
         return status;
@@ -53,9 +45,7 @@ pub fn enable_realtime(config: &RealtimeConfig) -> RealtimeStatus {
             config.priority
         ));
     } else {
-        let param = libc::sched_param {
-            sched_priority: config.priority,
-        };
+        let param = libc::sched_param { sched_priority: config.priority };
         // SAFETY: `param` is a valid sched_param; pid 0 is the calling process.
         let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
         if rc == 0 {

@@ -1,0 +1,60 @@
+//! `sandcell probe`: IPC diagnostics for the cell PC.
+//!
+//! Commissioning a cell starts with the question whether its shared memory works on this machine
+//! and how fast. These commands send and receive through the cell's real services (in any
+//! domain), check every sequence number and every byte, and time the transport. Each prints one
+//! JSON object per line on stdout, so scripts and the tests read it; logs go to stderr.
+
+mod cloud;
+mod latency;
+mod stream;
+
+use clap::Subcommand;
+
+pub use latency::{LatencyReport, Payload, Transport, WakeMode};
+
+/// The probe commands.
+#[derive(Debug, Subcommand)]
+pub enum ProbeCommand {
+    /// Publish wrench samples on the wrench service at a fixed rate.
+    Stream(stream::StreamArgs),
+    /// Receive wrench samples and check that every one arrives, in order.
+    Listen(stream::ListenArgs),
+    /// Publish one point cloud built in shared memory, with the checksum of its bytes.
+    CloudSend(cloud::CloudSendArgs),
+    /// Receive one point cloud and checksum every byte of it.
+    CloudRecv(cloud::CloudRecvArgs),
+    /// Send time-stamped samples for a latency measurement (start the sink first).
+    LatencySource(latency::SourceArgs),
+    /// Receive time-stamped samples and report publish → receive latency.
+    LatencySink(latency::SinkArgs),
+}
+
+/// Runs a probe command.
+pub fn run(command: ProbeCommand) -> anyhow::Result<()> {
+    match command {
+        ProbeCommand::Stream(args) => stream::stream(args),
+        ProbeCommand::Listen(args) => stream::listen(args),
+        ProbeCommand::CloudSend(args) => cloud::send(args),
+        ProbeCommand::CloudRecv(args) => cloud::recv(args),
+        ProbeCommand::LatencySource(args) => latency::source(args),
+        ProbeCommand::LatencySink(args) => latency::sink(args),
+    }
+}
+
+/// Prints one JSON line on stdout and flushes it (the reader may be waiting for it).
+fn emit(value: &serde_json::Value) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "{value}")?;
+    out.flush()?;
+    Ok(())
+}
+
+/// The process's runtime in the domain named by the environment.
+fn start(service: &str) -> anyhow::Result<sandcell_ipc::runtime::Runtime> {
+    let domain = sandcell_ipc::Domain::from_env_or(sandcell_ipc::domain::DEFAULT_DOMAIN)?;
+    Ok(sandcell_ipc::runtime::Runtime::start(sandcell_ipc::runtime::RuntimeOptions::new(
+        service, domain,
+    ))?)
+}
