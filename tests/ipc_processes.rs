@@ -95,3 +95,18 @@ fn two_domains_side_by_side_do_not_see_each_other() {
         assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
     }
 }
+
+#[test]
+fn sigterm_stops_a_process_cleanly_and_it_leaves_nothing_behind() {
+    let domain = TestDomain::new("term");
+    let mut listener = spawn(&domain, "listener", &["probe", "listen", "--count", "1000000000"]);
+    listener.wait_ready();
+    assert!(!domain.domain().leftovers().is_empty(), "the running listener has resources");
+    // SAFETY: plain syscall; the pid is the child this test started and has not reaped.
+    let rc = unsafe { libc::kill(listener.pid() as libc::pid_t, libc::SIGTERM) };
+    assert_eq!(rc, 0);
+    let summary = listener.json(Duration::from_secs(10));
+    assert_eq!(summary["received"], 0, "{summary}");
+    listener.wait_success(Duration::from_secs(10));
+    assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
+}

@@ -170,17 +170,20 @@ fn rpc_event_ports(qos: &RpcQos) -> usize {
     qos.max_clients.max(qos.max_servers)
 }
 
-/// Blocks until a notification arrives or `timeout` passes; true if one arrived.
+/// Blocks until a notification arrives, `timeout` passes or a signal interrupts the wait; true
+/// if a notification arrived. An interrupting signal is not an error: the caller's loop checks
+/// its shutdown flag next.
 fn wait_on(
     listener: &Listener<ipc::Service>,
     service: &'static str,
     timeout: Duration,
 ) -> Result<bool, ReceiveError> {
+    use iceoryx2::port::listener::ListenerWaitError;
     let mut woke = false;
-    listener
-        .timed_wait(|_| woke = true, timeout)
-        .map_err(|e| ReceiveError { service, detail: format!("{e:?}") })?;
-    Ok(woke)
+    match listener.timed_wait(|_| woke = true, timeout) {
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(woke),
+        Err(e) => Err(ReceiveError { service, detail: format!("{e:?}") }),
+    }
 }
 
 fn stamp<T: Stamped>(value: &mut T, seq: u64) {

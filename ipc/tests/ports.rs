@@ -96,3 +96,35 @@ fn a_request_gets_its_reply() {
     assert_eq!(reply.request_id, 42);
     assert!(reply.status.is_ok());
 }
+
+#[test]
+fn heartbeats_carry_the_loop_statistics_and_are_rate_limited() {
+    use sandcell_ipc::msg::ServiceState;
+    use sandcell_ipc::runtime::HeartbeatSender;
+    use sandcell_ipc::services::HEARTBEAT;
+
+    let test = TestDomain::new("hb");
+    let node = create_node("controller", test.domain()).unwrap();
+    let beats = HEARTBEAT.receiver(&node, 16).unwrap();
+    let mut heartbeat = HeartbeatSender::new(&node, "controller").unwrap();
+    heartbeat.set_state(ServiceState::Ready);
+    heartbeat.record_tick(120_000, 0);
+    heartbeat.record_tick(450_000, 2);
+    assert!(heartbeat.beat_if_due(1_000).unwrap(), "the first heartbeat is due at once");
+    assert!(!heartbeat.beat_if_due(2_000).unwrap(), "the next one waits for the period");
+    heartbeat.set_fault(Some("wrench stream silent for 4 ms"));
+    heartbeat.beat(3_000).unwrap();
+
+    let first = beats.receive().unwrap().expect("first heartbeat");
+    let first = first.payload();
+    assert_eq!(first.service.as_str(), "controller");
+    assert_eq!(first.pid, std::process::id());
+    assert_eq!(first.state(), Some(ServiceState::Ready));
+    assert_eq!((first.ticks, first.deadline_misses, first.max_tick_ns), (2, 2, 450_000));
+    let second = beats.receive().unwrap().expect("second heartbeat");
+    let second = second.payload();
+    assert_eq!(second.state(), Some(ServiceState::Degraded));
+    assert_eq!(second.fault.as_str(), "wrench stream silent for 4 ms");
+    assert_eq!(second.max_tick_ns, 0, "the maximum restarts with every heartbeat");
+    assert!(beats.receive().unwrap().is_none());
+}

@@ -39,7 +39,7 @@ pub struct ListenArgs {
 
 pub(crate) fn stream(args: StreamArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.rate_hz > 0 && args.rate_hz <= 100_000, "--rate-hz must be 1..=100000");
-    let rt = start("probe-stream")?;
+    let mut rt = start("probe-stream")?;
     let realtime = args.realtime_priority.map(|priority| {
         sandcell_ipc::runtime::enable_realtime(&sandcell_ipc::runtime::RealtimeConfig {
             enabled: true,
@@ -50,27 +50,38 @@ pub(crate) fn stream(args: StreamArgs) -> anyhow::Result<()> {
     let mut sender = WRENCH.sender(&rt.node)?;
     let mut ticker = Ticker::new(1_000_000_000 / args.rate_hz);
     let mut max_late_ns = 0;
+    let mut max_compute_ns = 0;
     let mut sent = 0;
+    rt.heartbeat.set_state(sandcell_ipc::msg::ServiceState::Busy);
     while sent < args.count && !rt.shutdown_requested() {
         let tick = ticker.wait();
+        let started = mono_now_ns();
         max_late_ns = max_late_ns.max(tick.late_ns);
         let mut sample = WrenchSample { sensor_sequence: sent + 1, ..Default::default() };
         sample.force = [0.0, 0.0, -25.0];
         sample.stamp.cell_time_ns = mono_now_ns();
         sender.send(sample).context("sending a wrench sample")?;
         sent += 1;
+        let compute_ns = mono_now_ns() - started;
+        max_compute_ns = max_compute_ns.max(compute_ns);
+        rt.heartbeat.record_tick(compute_ns, tick.missed);
+        rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
     }
+    rt.stop();
     emit(&json!({
         "sent": sent,
         "missed_ticks": ticker.missed_total(),
         "max_late_us": max_late_ns / 1000,
+        "max_compute_us": max_compute_ns / 1000,
         "fifo_priority": realtime.as_ref().and_then(|status| status.fifo_priority),
     }))
 }
 
 pub(crate) fn listen(args: ListenArgs) -> anyhow::Result<()> {
-    let rt = start("probe-listen")?;
+    let mut rt = start("probe-listen")?;
     let receiver = WRENCH.receiver(&rt.node, 1024)?;
+    rt.heartbeat.set_state(sandcell_ipc::msg::ServiceState::Ready);
+    rt.heartbeat.beat(rt.clock.now_ns())?;
     emit(&json!({ "ready": true }))?;
     let idle = Duration::from_millis(args.idle_timeout_ms);
     let (mut received, mut gaps, mut out_of_order) = (0u64, 0u64, 0u64);
@@ -96,8 +107,11 @@ pub(crate) fn listen(args: ListenArgs) -> anyhow::Result<()> {
         } else if last_arrival.elapsed() >= idle {
             break;
         }
+        rt.heartbeat.record_tick(0, 0);
+        rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
         receiver.wait(Duration::from_millis(100))?;
     }
+    rt.stop();
     emit(&json!({
         "received": received,
         "gaps": gaps,
