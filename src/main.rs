@@ -35,8 +35,41 @@ enum Command {
     Probe(sandcell_probe::ProbeCommand),
 }
 
-fn main() -> anyhow::Result<()> {
-    match Cli::parse().command {
+/// The services this binary runs, by name.
+const SERVICES: &[&str] = &["sim"];
+
+/// Parses a service's own arguments as clap would for `sandcell service NAME ARGS…`.
+fn service_args<T: clap::Args>(name: &str, args: Vec<String>) -> anyhow::Result<T> {
+    #[derive(Debug, Parser)]
+    struct Wrapper<A: clap::Args> {
+        #[command(flatten)]
+        args: A,
+    }
+    let argv = std::iter::once(format!("sandcell service {name}")).chain(args);
+    // Exits with clap's own message (and status) for --help and for bad arguments.
+    Ok(Wrapper::<T>::parse_from(argv).args)
+}
+
+fn service(name: &str, args: Vec<String>) -> anyhow::Result<()> {
+    match name {
+        "sim" => sandcell_sim::run(service_args(name, args)?),
+        _ => anyhow::bail!("unknown service {name:?}: this build runs {}", SERVICES.join(", ")),
+    }
+}
+
+fn main() {
+    if let Err(error) = run(Cli::parse()) {
+        // The one place errors reach the user: the whole chain, one line, no backtrace.
+        #[allow(clippy::print_stderr)]
+        {
+            eprintln!("error: {error:#}");
+        }
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
         Command::Run { config, realtime } => {
             let mode = if realtime { "realtime" } else { "lockstep" };
             anyhow::bail!(
@@ -45,9 +78,7 @@ fn main() -> anyhow::Result<()> {
                 config.display()
             )
         }
-        Command::Service { name, .. } => {
-            anyhow::bail!("unknown service {name:?}: this build has no cell services yet")
-        }
+        Command::Service { name, args } => service(&name, args),
         Command::Probe(command) => sandcell_probe::run(command),
     }
 }

@@ -1,0 +1,221 @@
+//! The simulator's configuration: one TOML file, every key documented, unknown keys refused.
+
+use std::path::{Path, PathBuf};
+
+use sandcell_cell::CellGeometry;
+use sandcell_ipc::runtime::{ClockMode, RealtimeConfig};
+use serde::{Deserialize, Serialize};
+
+use crate::dynamics::RobotParams;
+use crate::scanner::ScannerParams;
+
+/// Material removal (Preston's law).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
+pub struct WearParams {
+    /// Preston coefficient K_p, 1/Pa: coat removed per second = K_p · pressure · sliding speed.
+    /// The default clears the box's top face (77 cm²) at 25 N in about 31 s.
+    pub preston_per_pa: f64,
+    /// Edge length of the coat cells, m.
+    pub cell_m: f64,
+}
+
+impl Default for WearParams {
+    fn default() -> Self {
+        Self { preston_per_pa: 2.0e-10, cell_m: 0.005 }
+    }
+}
+
+/// The simulated force/torque sensor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
+pub struct SensorParams {
+    /// Force noise σ per axis, N.
+    pub force_noise_n: f64,
+    /// Torque noise σ per axis, N·m.
+    pub torque_noise_n_m: f64,
+    /// Offset of the raw reading before the first bias (gripper weight, drift), [N; 3] then
+    /// [N·m; 3].
+    pub raw_offset: [f64; 6],
+}
+
+impl Default for SensorParams {
+    fn default() -> Self {
+        Self {
+            force_noise_n: 0.2,
+            torque_noise_n_m: 0.01,
+            raw_offset: [0.8, -0.3, 6.5, 0.02, -0.05, 0.0],
+        }
+    }
+}
+
+/// The simulated servo drives.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
+pub struct DriveParams {
+    /// No command for this long (cell time) brakes the drives, ms.
+    pub watchdog_ms: u64,
+    /// Integration sub-steps per 1 ms tick.
+    pub substeps: u32,
+    /// Position gains of the brake's hold [N/m, N/m, N·m/rad, N·m/rad].
+    pub hold_kp: [f64; 4],
+    /// Damping gains of the brake's hold [N·s/m, N·s/m, N·m·s/rad, N·m·s/rad].
+    pub hold_kd: [f64; 4],
+    /// Joint positions at power-on [m, m, rad, rad].
+    pub start: [f64; 4],
+}
+
+impl Default for DriveParams {
+    fn default() -> Self {
+        Self {
+            watchdog_ms: 5,
+            substeps: 4,
+            hold_kp: [2.0e4, 2.0e4, 400.0, 100.0],
+            hold_kd: [800.0, 800.0, 8.0, 2.0],
+            start: [0.0, 0.0, 0.0, 0.0],
+        }
+    }
+}
+
+/// The simulator's configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// Seed of every random draw (noise, outliers): same seed, same run in lockstep mode.
+    pub seed: u64,
+    /// How time advances.
+    pub clock: ClockMode,
+    /// The object description (`.toml` half-spaces or `.ply` convex mesh).
+    pub object: PathBuf,
+    /// In lockstep mode: how long to wait (wall clock) for the command of a tick before the tick
+    /// runs without it (and the watchdog counts it), ms.
+    pub lockstep_wait_ms: u64,
+    /// Real-time scheduling of the tick loop (realtime mode).
+    pub realtime: RealtimeConfig,
+    /// The cell's geometry.
+    pub geometry: CellGeometry,
+    /// Robot dynamics (unknown to the controller).
+    pub robot: RobotParams,
+    /// Drives.
+    pub drive: DriveParams,
+    /// Force/torque sensor.
+    pub sensor: SensorParams,
+    /// Scanner.
+    pub scanner: ScannerParams,
+    /// Material removal.
+    pub wear: WearParams,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            clock: ClockMode::Lockstep,
+            object: PathBuf::from("objects/watch_box.toml"),
+            lockstep_wait_ms: 1000,
+            realtime: RealtimeConfig::default(),
+            geometry: CellGeometry::default(),
+            robot: RobotParams::default(),
+            drive: DriveParams::default(),
+            sensor: SensorParams::default(),
+            scanner: ScannerParams::default(),
+            wear: WearParams::default(),
+        }
+    }
+}
+
+/// A configuration could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("sim config {path}: cannot read it")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The file is not valid, has unknown keys, or a value is out of range.
+    #[error("sim config {path}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong (key and allowed values).
+        message: String,
+    },
+}
+
+impl SimConfig {
+    /// Reads and validates a configuration file; missing keys take their defaults.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
+        let config: Self = toml::from_str(&text)
+            .map_err(|e| ConfigError::Invalid { path: path.to_owned(), message: e.to_string() })?;
+        config
+            .validate()
+            .map_err(|message| ConfigError::Invalid { path: path.to_owned(), message })?;
+        Ok(config)
+    }
+
+    /// Checks ranges and consistency; the message names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        self.geometry.validate().map_err(|e| e.to_string())?;
+        let positive = |key: &str, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{key} = {value}: give a positive number"))
+            }
+        };
+        positive("wear.preston-per-pa", self.wear.preston_per_pa)?;
+        positive("wear.cell-m", self.wear.cell_m)?;
+        positive("robot.mass-x-kg", self.robot.mass_x_kg)?;
+        positive("robot.mass-y-kg", self.robot.mass_y_kg)?;
+        positive("robot.mass-stage-kg", self.robot.mass_stage_kg)?;
+        positive("robot.mass-head-kg", self.robot.mass_head_kg)?;
+        positive("robot.stage-inertia-kg-m2", self.robot.stage_inertia_kg_m2)?;
+        let [ixx, iyy, izz, ixz] = self.robot.head_inertia_kg_m2;
+        if !(ixx > 0.0 && iyy > 0.0 && izz > 0.0 && ixx * izz > ixz * ixz) {
+            return Err(format!(
+                "robot.head-inertia-kg-m2 = {:?}: the tensor must be positive definite",
+                self.robot.head_inertia_kg_m2
+            ));
+        }
+        if !(1..=64).contains(&self.drive.substeps) {
+            return Err(format!("drive.substeps = {}: give 1..=64", self.drive.substeps));
+        }
+        if self.drive.watchdog_ms == 0 {
+            return Err("drive.watchdog-ms = 0: give at least 1".into());
+        }
+        if !(0.0..0.5).contains(&self.scanner.outlier_fraction) {
+            return Err(format!(
+                "scanner.outlier-fraction = {}: give 0..0.5",
+                self.scanner.outlier_fraction
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_named() {
+        let error = toml::from_str::<SimConfig>("[wear]\npreston = 1").unwrap_err().to_string();
+        assert!(error.contains("preston"), "{error}");
+        let config: SimConfig = toml::from_str("[drive]\nsubsteps = 0").unwrap();
+        assert!(config.validate().unwrap_err().contains("drive.substeps"));
+        let config: SimConfig = toml::from_str("clock = \"lockstep\"\nseed = 7").unwrap();
+        assert_eq!(config.seed, 7);
+        assert!(config.validate().is_ok());
+        assert!(
+            toml::from_str::<SimConfig>("clock = \"sometimes\"")
+                .unwrap_err()
+                .to_string()
+                .contains("sometimes")
+        );
+    }
+}

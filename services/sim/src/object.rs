@@ -1,0 +1,499 @@
+//! Objects are data: a convex solid from a file of half-spaces (TOML) or a convex mesh (PLY).
+//!
+//! ```toml
+//! name = "watch box"
+//! coat-mm = 0.2
+//! [[face]]
+//! name = "bottom"
+//! normal = [0, 0, -1]   # outward, any length
+//! offset = 0.0          # the face is n·p = offset (for the normal as given), m
+//! sandable = false      # the gripper holds it
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Matrix3, Point3, Vector3};
+use parry3d::shape::ConvexPolyhedron;
+use serde::Deserialize;
+
+/// Tolerance for a point to lie on a plane, m.
+const PLANE_TOLERANCE_M: f64 = 1e-7;
+
+/// An object file could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ObjectError {
+    /// The file could not be read.
+    #[error("object file {path}: cannot read it")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or has unknown keys.
+    #[error("object file {path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message (with line and column).
+        message: String,
+    },
+    /// The solid is not a bounded, non-empty convex solid with real faces.
+    #[error("object file {path}: {problem}")]
+    Geometry {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong and what to do.
+        problem: String,
+    },
+    /// The file's extension is neither `.toml` nor `.ply`.
+    #[error(
+        "object file {path}: unknown format; give a half-space file (.toml) or a convex mesh (.ply)"
+    )]
+    Format {
+        /// The file.
+        path: PathBuf,
+    },
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+struct ObjectFile {
+    name: String,
+    #[serde(default = "default_coat_mm")]
+    coat_mm: f64,
+    face: Vec<FaceFile>,
+}
+
+fn default_coat_mm() -> f64 {
+    0.2
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+struct FaceFile {
+    name: String,
+    normal: [f64; 3],
+    offset: f64,
+    #[serde(default = "yes")]
+    sandable: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// One planar face of the object, in the object frame O.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Face {
+    /// Name from the file (or `face N` for meshes).
+    pub name: String,
+    /// Outward unit normal.
+    pub normal: Vector3<f64>,
+    /// Plane offset: the face is `normal · p = offset`, m.
+    pub offset: f64,
+    /// Boundary polygon, counter-clockwise seen from outside, m.
+    pub polygon: Vec<Point3<f64>>,
+    /// Area, m².
+    pub area_m2: f64,
+    /// Centroid of the polygon, m.
+    pub centroid: Point3<f64>,
+    /// Whether the face is sanded (false for the face the gripper holds).
+    pub sandable: bool,
+}
+
+/// A convex solid object.
+#[derive(Debug, Clone)]
+pub struct Object {
+    /// Name.
+    pub name: String,
+    /// Coat thickness on every sandable face when the object is new, m.
+    pub coat_m: f64,
+    /// Faces.
+    pub faces: Vec<Face>,
+    /// Vertices of the solid, m.
+    pub vertices: Vec<Point3<f64>>,
+    /// The convex hull for ray casting and contact (f32, parry3d).
+    pub hull: ConvexPolyhedron,
+}
+
+impl Object {
+    /// Loads an object from a half-space file (`.toml`) or a convex mesh (`.ply`).
+    pub fn load(path: &Path) -> Result<Self, ObjectError> {
+        match path.extension().and_then(|e| e.to_str()) {
+            Some("toml") => {
+                let text = std::fs::read_to_string(path)
+                    .map_err(|source| ObjectError::Read { path: path.to_owned(), source })?;
+                Self::from_toml(&text, path)
+            }
+            Some("ply") => {
+                let file = std::fs::File::open(path)
+                    .map_err(|source| ObjectError::Read { path: path.to_owned(), source })?;
+                let vertices = read_ply_vertices(file, path)?;
+                Self::from_convex_mesh(&vertices, path)
+            }
+            _ => Err(ObjectError::Format { path: path.to_owned() }),
+        }
+    }
+
+    /// Parses a half-space description; `path` names it in errors.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self, ObjectError> {
+        let file: ObjectFile = toml::from_str(text)
+            .map_err(|e| ObjectError::Parse { path: path.to_owned(), message: e.to_string() })?;
+        let geometry = |problem: String| ObjectError::Geometry { path: path.to_owned(), problem };
+        if !(file.coat_mm.is_finite() && (0.0..=5.0).contains(&file.coat_mm)) {
+            return Err(geometry(format!("coat-mm = {} is out of range 0..=5", file.coat_mm)));
+        }
+        let mut planes = Vec::with_capacity(file.face.len());
+        for face in &file.face {
+            let n = Vector3::from(face.normal);
+            let length = n.norm();
+            if !(length.is_finite() && length > 1e-12 && face.offset.is_finite()) {
+                return Err(geometry(format!(
+                    "face {:?} has normal {:?} and offset {}: give a non-zero finite normal",
+                    face.name, face.normal, face.offset
+                )));
+            }
+            planes.push((face.name.clone(), n / length, face.offset / length, face.sandable));
+        }
+        Self::from_planes(file.name, file.coat_mm * 1e-3, planes, path)
+    }
+
+    /// Builds the object from a convex mesh's vertices; `path` names it in errors. Faces are the
+    /// hull's planes; the face whose normal points most downwards is the held (unsanded) one.
+    pub fn from_convex_mesh(vertices: &[Point3<f64>], path: &Path) -> Result<Self, ObjectError> {
+        let geometry = |problem: String| ObjectError::Geometry { path: path.to_owned(), problem };
+        if vertices.len() < 4 {
+            return Err(geometry(format!("{} vertices do not make a solid", vertices.len())));
+        }
+        let points: Vec<_> = vertices.iter().map(to_parry).collect();
+        let hull = ConvexPolyhedron::from_convex_hull(&points)
+            .ok_or_else(|| geometry("the vertices are coplanar: the mesh has no volume".into()))?;
+        // Planes of the hull's triangles, merged when coplanar.
+        let mut planes: Vec<(Vector3<f64>, f64)> = Vec::new();
+        for face in hull.faces() {
+            let n = Vector3::new(face.normal.x as f64, face.normal.y as f64, face.normal.z as f64);
+            let first = hull.vertices_adj_to_face()[face.first_vertex_or_edge as usize];
+            let p = hull.points()[first as usize];
+            let d = n.dot(&Vector3::new(p.x as f64, p.y as f64, p.z as f64));
+            if !planes.iter().any(|(m, e)| (m - n).norm() < 1e-4 && (e - d).abs() < 1e-5) {
+                planes.push((n, d));
+            }
+        }
+        // A convex mesh has every vertex on or inside every hull plane, and on the surface.
+        let scale = vertices.iter().map(|v| v.coords.norm()).fold(0.0, f64::max).max(1e-3);
+        for (i, v) in vertices.iter().enumerate() {
+            let outside = planes.iter().map(|(n, d)| n.dot(&v.coords) - d).fold(f64::MIN, f64::max);
+            if outside < -1e-4 * scale {
+                return Err(geometry(format!(
+                    "the mesh is not convex: vertex {i} at {:?} lies {:.3} mm inside the hull; \
+                     give a convex mesh or a half-space file",
+                    [v.x, v.y, v.z],
+                    -outside * 1e3
+                )));
+            }
+        }
+        let lowest = planes
+            .iter()
+            .enumerate()
+            .min_by(|a, b| a.1.0.z.total_cmp(&b.1.0.z))
+            .map(|(i, _)| i)
+            .unwrap_or(0);
+        let named = planes
+            .into_iter()
+            .enumerate()
+            .map(|(i, (n, d))| (format!("face {i}"), n, d, i != lowest))
+            .collect();
+        Self::from_planes(
+            path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
+            default_coat_mm() * 1e-3,
+            named,
+            path,
+        )
+    }
+
+    fn from_planes(
+        name: String,
+        coat_m: f64,
+        planes: Vec<(String, Vector3<f64>, f64, bool)>,
+        path: &Path,
+    ) -> Result<Self, ObjectError> {
+        let geometry = |problem: String| ObjectError::Geometry { path: path.to_owned(), problem };
+        if planes.len() < 4 {
+            return Err(geometry(format!(
+                "{} half-spaces cannot bound a solid: a convex solid needs at least 4",
+                planes.len()
+            )));
+        }
+        check_bounded(&planes).map_err(geometry)?;
+        let vertices = polytope_vertices(&planes);
+        if vertices.len() < 4 {
+            return Err(geometry(
+                "the half-spaces have no common interior: the solid is empty; check the offsets"
+                    .into(),
+            ));
+        }
+        let mut faces = Vec::with_capacity(planes.len());
+        for (face_name, normal, offset, sandable) in planes {
+            let on_plane: Vec<_> = vertices
+                .iter()
+                .filter(|v| (normal.dot(&v.coords) - offset).abs() < 1e-6)
+                .copied()
+                .collect();
+            if on_plane.len() < 3 {
+                return Err(geometry(format!(
+                    "face {face_name:?} touches the solid in {} vertices only, so it bounds no \
+                     face: remove it or correct its offset",
+                    on_plane.len()
+                )));
+            }
+            let polygon = order_polygon(on_plane, &normal);
+            let (area_m2, centroid) = polygon_area_centroid(&polygon, &normal);
+            faces.push(Face {
+                name: face_name,
+                normal,
+                offset,
+                polygon,
+                area_m2,
+                centroid,
+                sandable,
+            });
+        }
+        let points: Vec<_> = vertices.iter().map(to_parry).collect();
+        let hull = ConvexPolyhedron::from_convex_hull(&points)
+            .ok_or_else(|| geometry("the solid is flat: it has no volume".into()))?;
+        Ok(Self { name, coat_m, faces, vertices, hull })
+    }
+
+    /// The sandable faces, with their indices.
+    pub fn sandable_faces(&self) -> impl Iterator<Item = (usize, &Face)> {
+        self.faces.iter().enumerate().filter(|(_, f)| f.sandable)
+    }
+
+    /// The face whose outward normal is closest to `normal` (object frame).
+    pub fn face_by_normal(&self, normal: &Vector3<f64>) -> usize {
+        self.faces
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.normal.dot(normal).total_cmp(&b.1.normal.dot(normal)))
+            .map(|(i, _)| i)
+            .unwrap_or(0)
+    }
+}
+
+/// A point as parry3d's f32 vector.
+pub fn to_parry(p: &Point3<f64>) -> parry3d::math::Vector {
+    parry3d::math::Vector::new(p.x as f32, p.y as f32, p.z as f32)
+}
+
+/// The solid is bounded iff no direction v ≠ 0 has n·v ≤ 0 for every normal, iff the origin is
+/// inside the convex hull of the normals.
+fn check_bounded(planes: &[(String, Vector3<f64>, f64, bool)]) -> Result<(), String> {
+    let unbounded = "the half-spaces leave the solid unbounded (it extends to infinity in some \
+                     direction): add faces that close it";
+    let normals: Vec<_> = planes
+        .iter()
+        .map(|(_, n, _, _)| parry3d::math::Vector::new(n.x as f32, n.y as f32, n.z as f32))
+        .collect();
+    let hull = ConvexPolyhedron::from_convex_hull(&normals).ok_or_else(|| unbounded.to_owned())?;
+    // The origin must lie strictly inside every face plane of the normals' hull.
+    for face in hull.faces() {
+        let first = hull.vertices_adj_to_face()[face.first_vertex_or_edge as usize];
+        let p = hull.points()[first as usize];
+        if face.normal.dot(p) <= 1e-6 {
+            return Err(unbounded.to_owned());
+        }
+    }
+    Ok(())
+}
+
+/// Every vertex of the polytope {p : n_i·p ≤ d_i}: intersections of three planes that satisfy
+/// all constraints, without duplicates.
+fn polytope_vertices(planes: &[(String, Vector3<f64>, f64, bool)]) -> Vec<Point3<f64>> {
+    let mut vertices: Vec<Point3<f64>> = Vec::new();
+    let n = planes.len();
+    for i in 0..n {
+        for j in i + 1..n {
+            for k in j + 1..n {
+                let a = Matrix3::from_rows(&[
+                    planes[i].1.transpose(),
+                    planes[j].1.transpose(),
+                    planes[k].1.transpose(),
+                ]);
+                let Some(inverse) = a.try_inverse() else { continue };
+                if a.determinant().abs() < 1e-9 {
+                    continue;
+                }
+                let p = Point3::from(inverse * Vector3::new(planes[i].2, planes[j].2, planes[k].2));
+                let inside =
+                    planes.iter().all(|(_, m, d, _)| m.dot(&p.coords) <= d + PLANE_TOLERANCE_M);
+                if inside && !vertices.iter().any(|v| (v - p).norm() < 1e-7) {
+                    vertices.push(p);
+                }
+            }
+        }
+    }
+    vertices
+}
+
+/// Orders the vertices of a planar convex polygon counter-clockwise seen from outside.
+fn order_polygon(mut points: Vec<Point3<f64>>, normal: &Vector3<f64>) -> Vec<Point3<f64>> {
+    let centre =
+        points.iter().fold(Vector3::zeros(), |acc, p| acc + p.coords) / points.len() as f64;
+    let u = (points[0].coords - centre).normalize();
+    let v = normal.cross(&u);
+    points.sort_by(|a, b| {
+        let angle =
+            |p: &Point3<f64>| (p.coords - centre).dot(&v).atan2((p.coords - centre).dot(&u));
+        angle(a).total_cmp(&angle(b))
+    });
+    points
+}
+
+/// Area and centroid of a planar polygon.
+fn polygon_area_centroid(polygon: &[Point3<f64>], normal: &Vector3<f64>) -> (f64, Point3<f64>) {
+    let origin = polygon[0].coords;
+    let (mut area, mut weighted) = (0.0, Vector3::zeros());
+    for w in 1..polygon.len() - 1 {
+        let (a, b) = (polygon[w].coords - origin, polygon[w + 1].coords - origin);
+        let triangle = 0.5 * a.cross(&b).dot(normal);
+        area += triangle;
+        weighted += triangle * (origin + polygon[w].coords + polygon[w + 1].coords) / 3.0;
+    }
+    let centroid = if area.abs() > 0.0 { weighted / area } else { origin };
+    (area.abs(), Point3::from(centroid))
+}
+
+/// The vertex positions of a PLY file (ascii or binary), m.
+fn read_ply_vertices(file: std::fs::File, path: &Path) -> Result<Vec<Point3<f64>>, ObjectError> {
+    use ply_rs_bw::parser::Parser;
+    use ply_rs_bw::ply::{DefaultElement, Property};
+    let mut reader = std::io::BufReader::new(file);
+    let ply = Parser::<DefaultElement>::new().read_ply(&mut reader).map_err(|e| {
+        ObjectError::Parse { path: path.to_owned(), message: format!("not a valid PLY file: {e}") }
+    })?;
+    let vertices = ply.payload.get("vertex").ok_or_else(|| ObjectError::Parse {
+        path: path.to_owned(),
+        message: "no `vertex` element".into(),
+    })?;
+    let coordinate = |element: &DefaultElement, key: &str, i: usize| -> Result<f64, ObjectError> {
+        let value = match element.get(key) {
+            Some(Property::Float(v)) => *v as f64,
+            Some(Property::Double(v)) => *v,
+            Some(Property::Int(v)) => *v as f64,
+            Some(Property::UInt(v)) => *v as f64,
+            Some(Property::Short(v)) => *v as f64,
+            Some(Property::UShort(v)) => *v as f64,
+            _ => {
+                return Err(ObjectError::Parse {
+                    path: path.to_owned(),
+                    message: format!("vertex {i} has no numeric property `{key}`"),
+                });
+            }
+        };
+        if value.is_finite() {
+            Ok(value)
+        } else {
+            Err(ObjectError::Parse {
+                path: path.to_owned(),
+                message: format!("vertex {i}: `{key}` is not finite"),
+            })
+        }
+    };
+    vertices
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            Ok(Point3::new(coordinate(v, "x", i)?, coordinate(v, "y", i)?, coordinate(v, "z", i)?))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn watch_box() -> Object {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../objects/watch_box.toml");
+        Object::load(&path).expect("watch box loads")
+    }
+
+    #[test]
+    fn the_watch_box_has_13_sandable_faces_with_the_vertex_counts_of_cell_md() {
+        let object = watch_box();
+        assert_eq!(object.faces.len(), 14);
+        assert_eq!(object.sandable_faces().count(), 13);
+        let count =
+            |name: &str| object.faces.iter().find(|f| f.name == name).unwrap().polygon.len();
+        assert_eq!(count("top"), 4);
+        assert_eq!(count("side +x"), 4);
+        assert_eq!(count("chamfer +x+y"), 5);
+        assert_eq!(count("top chamfer +x"), 6);
+        let top = object.faces.iter().find(|f| f.name == "top").unwrap();
+        assert!((top.area_m2 - 0.104 * 0.074).abs() < 1e-9, "top area {}", top.area_m2);
+        assert!((top.centroid - Point3::new(0.0, 0.0, 0.06)).norm() < 1e-9);
+    }
+
+    fn toml_error(text: &str) -> String {
+        Object::from_toml(text, Path::new("bad.toml")).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn unbounded_empty_and_redundant_half_spaces_are_named() {
+        let open_top = r#"
+            name = "open"
+            [[face]]
+            name = "bottom"
+            normal = [0, 0, -1]
+            offset = 0
+            [[face]]
+            name = "a"
+            normal = [1, 0, 0]
+            offset = 1
+            [[face]]
+            name = "b"
+            normal = [-1, 0, 0]
+            offset = 1
+            [[face]]
+            name = "c"
+            normal = [0, 1, 0]
+            offset = 1
+            [[face]]
+            name = "d"
+            normal = [0, -1, 0]
+            offset = 1
+        "#;
+        let error = toml_error(open_top);
+        assert!(error.contains("bad.toml") && error.contains("unbounded"), "{error}");
+        let empty =
+            open_top.to_owned() + "[[face]]\nname = \"top\"\nnormal = [0, 0, 1]\noffset = -1\n";
+        assert!(toml_error(&empty).contains("empty"), "{}", toml_error(&empty));
+        let redundant = open_top.to_owned()
+            + "[[face]]\nname = \"top\"\nnormal = [0, 0, 1]\noffset = 1\n[[face]]\nname = \"far\"\nnormal = [1, 1, 1]\noffset = 10\n";
+        let error = toml_error(&redundant);
+        assert!(error.contains("\"far\"") && error.contains("bounds no face"), "{error}");
+        assert!(toml_error("name = 1").contains("bad.toml"));
+        assert!(toml_error("name = \"x\"\nface = []\nsurprise = 1").contains("surprise"));
+    }
+
+    #[test]
+    fn a_convex_mesh_loads_and_a_non_convex_one_is_refused() {
+        let cube: Vec<_> = (0..8)
+            .map(|i| {
+                Point3::new(
+                    (i & 1) as f64 * 0.1 - 0.05,
+                    ((i >> 1) & 1) as f64 * 0.1 - 0.05,
+                    ((i >> 2) & 1) as f64 * 0.1,
+                )
+            })
+            .collect();
+        let object = Object::from_convex_mesh(&cube, Path::new("cube.ply")).unwrap();
+        assert_eq!(object.faces.len(), 6);
+        assert_eq!(object.sandable_faces().count(), 5);
+        let mut dented = cube.clone();
+        dented.push(Point3::new(0.0, 0.0, 0.05));
+        let error =
+            Object::from_convex_mesh(&dented, Path::new("dent.ply")).unwrap_err().to_string();
+        assert!(error.contains("dent.ply") && error.contains("not convex"), "{error}");
+    }
+}

@@ -1,0 +1,396 @@
+//! The simulator process: the world behind the services of a real drive, force sensor and
+//! scanner, in realtime or lockstep mode.
+
+use core::time::Duration;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::Context;
+use clap::Args;
+use crossbeam_channel::{Receiver, Sender};
+use sandcell_ipc::Domain;
+use sandcell_ipc::msg::{
+    CloudFrame, CloudHeader, CloudPurpose, DeviceOp, DeviceReply, DeviceRequest, JointCommand,
+    ReplyCode, ReplyStatus, ScannerOp, ScannerReply, ServiceState,
+};
+use sandcell_ipc::port::{Server, SliceSender};
+use sandcell_ipc::runtime::{ClockMode, Runtime, RuntimeOptions, Ticker, create_node, mono_now_ns};
+use sandcell_ipc::services::{
+    JOINT_COMMAND, JOINT_STATE, ROBOT_COMMAND, SCANNER_CLOUD, SCANNER_COMMAND, SENSOR_COMMAND,
+    WRENCH,
+};
+
+use crate::config::SimConfig;
+use crate::object::Object;
+use crate::scanner::{Profile, Scanner};
+use crate::world::{BrakeCause, Snapshot, World};
+
+/// Arguments of `sandcell service sim`.
+#[derive(Debug, Args, Clone)]
+pub struct SimArgs {
+    /// The simulator's configuration file (defaults for every key not given).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The object file (overrides the config's `object`).
+    #[arg(long)]
+    pub object: Option<PathBuf>,
+    /// The clock mode (overrides the config's `clock`).
+    #[arg(long, value_parser = parse_clock)]
+    pub clock: Option<ClockMode>,
+    /// The seed (overrides the config's `seed`).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// The scanner's resolution profile (overrides the config's).
+    #[arg(long, value_parser = parse_profile)]
+    pub profile: Option<Profile>,
+    /// Stop after this many ticks (benchmarks, tests).
+    #[arg(long)]
+    pub max_ticks: Option<u64>,
+}
+
+fn parse_clock(text: &str) -> Result<ClockMode, String> {
+    match text {
+        "realtime" => Ok(ClockMode::Realtime),
+        "lockstep" => Ok(ClockMode::Lockstep),
+        _ => Err(format!("unknown clock {text:?}: use realtime or lockstep")),
+    }
+}
+
+fn parse_profile(text: &str) -> Result<Profile, String> {
+    match text {
+        "standard" => Ok(Profile::Standard),
+        "fine" => Ok(Profile::Fine),
+        _ => Err(format!(
+            "unknown scanner profile {text:?}: use standard (640×480) or fine (1920×1200)"
+        )),
+    }
+}
+
+impl SimArgs {
+    /// The configuration these arguments give.
+    pub fn config(&self) -> anyhow::Result<SimConfig> {
+        let mut config = match &self.config {
+            Some(path) => SimConfig::load(path)?,
+            None => SimConfig::default(),
+        };
+        if let Some(object) = &self.object {
+            config.object = object.clone();
+        }
+        if let Some(clock) = self.clock {
+            config.clock = clock;
+        }
+        if let Some(seed) = self.seed {
+            config.seed = seed;
+        }
+        if let Some(profile) = self.profile {
+            config.scanner.profile = profile;
+        }
+        config.validate().map_err(|message| anyhow::anyhow!("sim config: {message}"))?;
+        Ok(config)
+    }
+}
+
+/// A scan's request for the world's state at this instant, answered by the tick loop.
+type SnapshotRequest = Sender<Snapshot>;
+
+/// Runs the simulator until SIGTERM/SIGINT (or `--max-ticks`).
+pub fn run(args: SimArgs) -> anyhow::Result<()> {
+    let config = args.config()?;
+    let object = Object::load(&config.object)?;
+    let domain = Domain::from_env_or(sandcell_ipc::domain::DEFAULT_DOMAIN)?;
+    let mut options = RuntimeOptions::new("sim", domain.clone());
+    options.clock = config.clock;
+    if config.clock == ClockMode::Realtime {
+        options.realtime = Some(config.realtime);
+    }
+    let mut rt = Runtime::start(options)?;
+    tracing::info!(
+        object = %object.name,
+        faces = object.faces.len(),
+        sandable = object.sandable_faces().count(),
+        clock = config.clock.name(),
+        seed = config.seed,
+        "simulating"
+    );
+
+    let (snapshot_tx, snapshot_rx) = crossbeam_channel::bounded::<SnapshotRequest>(4);
+    let scanner_thread = {
+        let shutdown = rt.shutdown_flag();
+        let object = object.clone();
+        let scanner = Scanner::new(config.geometry.scanner.clone(), config.scanner.clone());
+        let seed = config.seed;
+        std::thread::Builder::new()
+            .name("scanner".into())
+            .spawn(move || scanner_loop(&domain, &object, &scanner, seed, &snapshot_tx, &shutdown))
+            .context("starting the scanner thread")?
+    };
+
+    let mut world = World::new(config.clone(), object);
+    let result = tick_loop(&mut rt, &mut world, &snapshot_rx, args.max_ticks);
+    rt.shutdown_flag().store(true, Ordering::Relaxed);
+    drop(snapshot_rx);
+    match scanner_thread.join() {
+        Ok(Ok(())) => {}
+        Ok(Err(error)) => tracing::error!(%error, "scanner stopped with an error"),
+        Err(_) => tracing::error!("scanner thread panicked"),
+    }
+    rt.stop();
+    result
+}
+
+fn tick_loop(
+    rt: &mut Runtime,
+    world: &mut World,
+    snapshots: &Receiver<SnapshotRequest>,
+    max_ticks: Option<u64>,
+) -> anyhow::Result<()> {
+    let mut joint_state = JOINT_STATE.sender(&rt.node)?;
+    let mut wrench = WRENCH.sender(&rt.node)?;
+    let commands = JOINT_COMMAND.receiver(&rt.node, 16)?;
+    let robot = ROBOT_COMMAND.server(&rt.node)?;
+    let sensor = SENSOR_COMMAND.server(&rt.node)?;
+    let mode = world.config().clock;
+    let lockstep_wait = Duration::from_millis(world.config().lockstep_wait_ms);
+    let mut ticker = Ticker::new(1_000_000);
+    rt.heartbeat.set_state(ServiceState::Ready);
+    rt.heartbeat.beat(0)?;
+
+    while !rt.shutdown_requested() && max_ticks.is_none_or(|max| world.tick() < max) {
+        let started = mono_now_ns();
+        let mut missed = 0;
+        let cell_time = |world: &World| match mode {
+            ClockMode::Lockstep => world.cell_time_ns(),
+            ClockMode::Realtime => mono_now_ns(),
+        };
+        match mode {
+            ClockMode::Lockstep => {
+                publish(world, &mut joint_state, &mut wrench, cell_time(world))?;
+                let answer = wait_for_command(
+                    rt,
+                    world,
+                    &commands,
+                    &robot,
+                    &sensor,
+                    snapshots,
+                    lockstep_wait,
+                )?;
+                if let Some(command) = answer {
+                    world.apply_command(&command);
+                }
+                world.step();
+            }
+            ClockMode::Realtime => {
+                let tick = ticker.wait();
+                missed = tick.missed;
+                if let Some(command) = commands.latest()? {
+                    world.apply_command(&command);
+                }
+                for _ in 0..=tick.missed {
+                    world.step();
+                }
+                publish(world, &mut joint_state, &mut wrench, cell_time(world))?;
+                serve(world, &robot, &sensor, snapshots)?;
+            }
+        }
+        rt.clock.observe(cell_time(world));
+        rt.heartbeat.record_tick(mono_now_ns() - started, missed);
+        rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
+    }
+    Ok(())
+}
+
+fn publish(
+    world: &mut World,
+    joint_state: &mut sandcell_ipc::port::Sender<sandcell_ipc::msg::JointState>,
+    wrench: &mut sandcell_ipc::port::Sender<sandcell_ipc::msg::WrenchSample>,
+    cell_time_ns: u64,
+) -> anyhow::Result<()> {
+    let mut state = world.joint_state();
+    state.stamp.cell_time_ns = cell_time_ns;
+    let mut sample = world.wrench();
+    sample.stamp.cell_time_ns = cell_time_ns;
+    joint_state.send(state)?;
+    wrench.send(sample)?;
+    Ok(())
+}
+
+/// Lockstep: waits (up to `limit` of wall time) for the command answering the current tick,
+/// serving device requests and scans meanwhile.
+fn wait_for_command(
+    rt: &Runtime,
+    world: &mut World,
+    commands: &sandcell_ipc::port::Receiver<JointCommand>,
+    robot: &Server<DeviceRequest, DeviceReply>,
+    sensor: &Server<DeviceRequest, DeviceReply>,
+    snapshots: &Receiver<SnapshotRequest>,
+    limit: Duration,
+) -> anyhow::Result<Option<JointCommand>> {
+    let deadline = std::time::Instant::now() + limit;
+    loop {
+        while let Some(sample) = commands.receive()? {
+            let command = *sample.payload();
+            if command.tick == world.tick() {
+                return Ok(Some(command));
+            }
+        }
+        serve(world, robot, sensor, snapshots)?;
+        let now = std::time::Instant::now();
+        if now >= deadline || rt.shutdown_requested() {
+            return Ok(None);
+        }
+        commands.wait((deadline - now).min(Duration::from_millis(5)))?;
+    }
+}
+
+/// Answers device requests and scan snapshots.
+fn serve(
+    world: &mut World,
+    robot: &Server<DeviceRequest, DeviceReply>,
+    sensor: &Server<DeviceRequest, DeviceReply>,
+    snapshots: &Receiver<SnapshotRequest>,
+) -> anyhow::Result<()> {
+    for (server, device) in [(robot, "robot"), (sensor, "force sensor")] {
+        while let Some(request) = server.receive()? {
+            let asked = *request.payload();
+            let status = handle_device(world, device, &asked);
+            server.reply(&request, DeviceReply { request_id: asked.request_id, status })?;
+        }
+    }
+    while let Ok(reply_to) = snapshots.try_recv() {
+        // The scanner may have given up waiting; a closed channel is not an error here.
+        let _ = reply_to.send(world.snapshot());
+    }
+    Ok(())
+}
+
+fn handle_device(world: &mut World, device: &str, request: &DeviceRequest) -> ReplyStatus {
+    let op = DeviceOp::from_code(request.op);
+    match (device, op) {
+        ("robot", Some(DeviceOp::Brake)) => world.brake(BrakeCause::Request),
+        ("robot", Some(DeviceOp::Release)) => world.release(),
+        ("robot", Some(DeviceOp::MountObject)) => world.mount_object(request.arg),
+        ("force sensor", Some(DeviceOp::Bias)) => world.bias_sensor(),
+        (_, Some(op)) => {
+            return ReplyStatus::error(
+                ReplyCode::InvalidRequest,
+                &format!("the {device} does not support {op}"),
+            );
+        }
+        (_, None) => {
+            return ReplyStatus::error(
+                ReplyCode::InvalidRequest,
+                &format!("unknown {device} operation code {}", request.op),
+            );
+        }
+    }
+    tracing::info!(device, op = ?op, arg = request.arg, "device request done");
+    ReplyStatus::ok()
+}
+
+/// The scanner's own thread: answers capture requests by rendering a snapshot of the world.
+fn scanner_loop(
+    domain: &Domain,
+    object: &Object,
+    scanner: &Scanner,
+    seed: u64,
+    snapshots: &Sender<SnapshotRequest>,
+    shutdown: &Arc<AtomicBool>,
+) -> anyhow::Result<()> {
+    let node = create_node("sim-scanner", domain)?;
+    let server = SCANNER_COMMAND.server(&node)?;
+    let mut clouds: SliceSender<CloudHeader, sandcell_ipc::msg::Point> =
+        SCANNER_CLOUD.sender(&node)?;
+    let mut captures = 0u64;
+    while !shutdown.load(Ordering::Relaxed) {
+        server.wait(Duration::from_millis(100))?;
+        while let Some(request) = server.receive()? {
+            let asked = *request.payload();
+            let mut reply =
+                ScannerReply { request_id: asked.request_id, ..ScannerReply::default() };
+            match validate_capture(&asked) {
+                Err(message) => {
+                    reply.status = ReplyStatus::error(ReplyCode::InvalidRequest, &message)
+                }
+                Ok(purpose) => {
+                    let (tx, rx) = crossbeam_channel::bounded(1);
+                    let snapshot = snapshots
+                        .send(tx)
+                        .ok()
+                        .and_then(|()| rx.recv_timeout(Duration::from_secs(5)).ok());
+                    match snapshot {
+                        None => {
+                            reply.status = ReplyStatus::error(
+                                ReplyCode::Failed,
+                                "the simulator's tick loop did not answer within 5 s",
+                            )
+                        }
+                        Some(snapshot) => {
+                            captures += 1;
+                            let (points, stats) = scanner.capture(
+                                object,
+                                &snapshot.coat,
+                                &snapshot.pose,
+                                seed,
+                                captures,
+                            );
+                            let mut header = CloudHeader {
+                                cloud_id: captures,
+                                scan_set_id: asked.scan_set_id,
+                                request_id: asked.request_id,
+                                q_at_capture: snapshot.q,
+                                scanner_origin: scanner.origin().coords.into(),
+                                view_index: asked.view_index,
+                                view_count: asked.view_count,
+                                purpose: purpose.code(),
+                                frame: CloudFrame::World.code(),
+                                face_id: asked.face_id,
+                                ..CloudHeader::default()
+                            };
+                            header.stamp.cell_time_ns = snapshot.cell_time_ns;
+                            match clouds.send_from_slice(header, &points) {
+                                Ok(_) => {
+                                    reply.cloud_id = captures;
+                                    reply.point_count = points.len() as u64;
+                                    reply.status = ReplyStatus::ok();
+                                    tracing::info!(
+                                        cloud = captures,
+                                        view = asked.view_index,
+                                        points = points.len(),
+                                        object_points = stats.object_points,
+                                        overexposed = stats.overexposed,
+                                        "captured"
+                                    );
+                                }
+                                Err(error) => {
+                                    reply.status =
+                                        ReplyStatus::error(ReplyCode::Failed, &error.to_string())
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            server.reply(&request, reply)?;
+        }
+    }
+    Ok(())
+}
+
+fn validate_capture(request: &sandcell_ipc::msg::ScannerRequest) -> Result<CloudPurpose, String> {
+    if ScannerOp::from_code(request.op) != Some(ScannerOp::Capture) {
+        return Err(format!("unknown scanner operation code {}", request.op));
+    }
+    let purpose = CloudPurpose::from_code(request.purpose)
+        .filter(|p| *p != CloudPurpose::Merged)
+        .ok_or_else(|| {
+        format!("capture purpose code {} is not model (0) or inspect (1)", request.purpose)
+    })?;
+    if request.view_count == 0 || request.view_index >= request.view_count {
+        return Err(format!(
+            "view {} of {} is out of range: the index must be below the count",
+            request.view_index, request.view_count
+        ));
+    }
+    Ok(purpose)
+}

@@ -1,0 +1,382 @@
+//! The simulated world: robot, drives, belt contact, coat, sensor and scanner, advanced one
+//! 1 ms tick at a time. No IPC: the service adapter feeds it commands and publishes what it
+//! reports. Everything random is drawn from the configured seed, so a run in lockstep mode is
+//! the same bit for bit.
+
+use nalgebra::{Isometry3, Vector3, Vector4};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use sandcell_cell::{head_origin, world_from_object};
+use sandcell_ipc::msg::{
+    CommandMode, JointCommand, JointState, Point, WrenchSample, drive_flags, sensor_flags,
+};
+
+use crate::coat::Coat;
+use crate::config::SimConfig;
+use crate::contact::{Contact, Motion, contact, wear};
+use crate::dynamics::{State, rk4_step};
+use crate::object::Object;
+use crate::scanner::{CaptureStats, Scanner};
+
+/// One tick, ns of cell time.
+pub const TICK_NS: u64 = 1_000_000;
+
+/// The drives' mode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Drive {
+    /// Applying the commanded torque.
+    Enabled,
+    /// Holding `target`.
+    Braked {
+        /// Held position.
+        target: Vector4<f64>,
+        /// Why.
+        cause: BrakeCause,
+    },
+}
+
+/// Why the drives brake.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BrakeCause {
+    /// Power-on, or a brake request of the supervisor: held until released.
+    Request,
+    /// A joint command in brake mode: the next torque command releases it.
+    Command,
+    /// No command for the watchdog time: held until released.
+    Watchdog,
+}
+
+/// What a scan needs of the world at one instant.
+#[derive(Debug, Clone)]
+pub struct Snapshot {
+    /// Joint positions.
+    pub q: [f64; 4],
+    /// world_from_object.
+    pub pose: Isometry3<f64>,
+    /// The coat.
+    pub coat: Coat,
+    /// Cell time, ns.
+    pub cell_time_ns: u64,
+}
+
+/// The simulated world.
+#[derive(Debug)]
+pub struct World {
+    config: SimConfig,
+    object: Object,
+    coat: Coat,
+    scanner: Scanner,
+    state: State,
+    tick: u64,
+    drive: Drive,
+    command: Vector4<f64>,
+    applied: Vector4<f64>,
+    last_command_tick: u64,
+    saturated: bool,
+    contact: Contact,
+    rng: ChaCha8Rng,
+    bias: [f64; 6],
+    biased: bool,
+    mounted: u32,
+}
+
+impl World {
+    /// A world with `object` mounted, the robot at the configured start pose and the drives
+    /// braked (they start when released).
+    pub fn new(config: SimConfig, object: Object) -> Self {
+        let coat = Coat::new(&object, config.wear.cell_m);
+        let scanner = Scanner::new(config.geometry.scanner.clone(), config.scanner.clone());
+        let q = Vector4::from(config.drive.start);
+        let rng = ChaCha8Rng::seed_from_u64(config.seed);
+        Self {
+            coat,
+            scanner,
+            state: State { q, qd: Vector4::zeros() },
+            tick: 0,
+            drive: Drive::Braked { target: q, cause: BrakeCause::Request },
+            command: Vector4::zeros(),
+            applied: Vector4::zeros(),
+            last_command_tick: 0,
+            saturated: false,
+            contact: Contact::default(),
+            rng,
+            bias: [0.0; 6],
+            biased: false,
+            mounted: 0,
+            object,
+            config,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+
+    /// The object.
+    pub fn object(&self) -> &Object {
+        &self.object
+    }
+
+    /// The coat.
+    pub fn coat(&self) -> &Coat {
+        &self.coat
+    }
+
+    /// The coat, mutable (tests).
+    pub fn coat_mut(&mut self) -> &mut Coat {
+        &mut self.coat
+    }
+
+    /// The robot's state.
+    pub fn state(&self) -> &State {
+        &self.state
+    }
+
+    /// Puts the robot in a state (tests, start-up).
+    pub fn set_state(&mut self, state: State) {
+        self.state = state;
+        if let Drive::Braked { target, .. } = &mut self.drive {
+            *target = state.q;
+        }
+        self.contact = self.compute_contact(&self.state);
+    }
+
+    /// The current tick.
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+
+    /// Cell time, ns (lockstep: ticks since start).
+    pub fn cell_time_ns(&self) -> u64 {
+        self.tick * TICK_NS
+    }
+
+    /// The contact at the end of the last tick.
+    pub fn contact(&self) -> &Contact {
+        &self.contact
+    }
+
+    /// world_from_object now.
+    pub fn pose(&self) -> Isometry3<f64> {
+        world_from_object(&self.config.geometry, &self.state.q.into())
+    }
+
+    /// True while the drives are braked.
+    pub fn braked(&self) -> bool {
+        matches!(self.drive, Drive::Braked { .. })
+    }
+
+    /// Takes a joint command answering some tick; it applies from the next tick on.
+    pub fn apply_command(&mut self, command: &JointCommand) {
+        self.last_command_tick = self.tick;
+        match command.mode() {
+            Some(CommandMode::Torque) if command.tau.iter().all(|t| t.is_finite()) => {
+                self.command = Vector4::from(command.tau);
+                if let Drive::Braked { cause: BrakeCause::Command, .. } = self.drive {
+                    self.drive = Drive::Enabled;
+                }
+            }
+            // A brake command, an unknown mode or a non-finite torque: brake and hold.
+            _ => self.brake(BrakeCause::Command),
+        }
+    }
+
+    /// Brakes the drives and holds the current position. A latched cause (request, watchdog)
+    /// replaces a commanded brake; nothing replaces a latched one but [`World::release`].
+    pub fn brake(&mut self, cause: BrakeCause) {
+        match &mut self.drive {
+            Drive::Braked { cause: current, .. } => {
+                if *current == BrakeCause::Command {
+                    *current = cause;
+                }
+            }
+            Drive::Enabled => self.drive = Drive::Braked { target: self.state.q, cause },
+        }
+    }
+
+    /// Why the drives are braked, if they are.
+    pub fn brake_cause(&self) -> Option<BrakeCause> {
+        match self.drive {
+            Drive::Braked { cause, .. } => Some(cause),
+            Drive::Enabled => None,
+        }
+    }
+
+    /// Releases the brake; torque commands apply again.
+    pub fn release(&mut self) {
+        self.drive = Drive::Enabled;
+        self.command = Vector4::zeros();
+        self.last_command_tick = self.tick;
+    }
+
+    /// Takes the current sensor reading as its bias.
+    pub fn bias_sensor(&mut self) {
+        let raw = self.raw_wrench();
+        self.bias = raw;
+        self.biased = true;
+    }
+
+    /// Mounts a fresh, fully coated object (number `n` of the batch).
+    pub fn mount_object(&mut self, n: u32) {
+        self.coat = Coat::new(&self.object, self.config.wear.cell_m);
+        self.mounted = n;
+    }
+
+    /// Advances the world by one tick of 1 ms.
+    pub fn step(&mut self) {
+        let watchdog_ticks = self.config.drive.watchdog_ms;
+        if !self.braked() && self.tick.saturating_sub(self.last_command_tick) >= watchdog_ticks {
+            self.brake(BrakeCause::Watchdog);
+        }
+        let substeps = self.config.drive.substeps.max(1);
+        let dt = 1e-3 / f64::from(substeps);
+        let limits = self.config.geometry.limits.clone();
+        // The brake backs off along x while the object presses the belt: braked drives hold
+        // without pushing into it.
+        if let Drive::Braked { target, .. } = &mut self.drive
+            && self.contact.normal_force_n > 0.0
+        {
+            target[0] = target[0].min(self.state.q[0] - self.contact.depth_m.max(0.0));
+        }
+        let effort = Vector4::from(limits.effort);
+        let drive = self.drive;
+        let command = self.command;
+        let params = self.config.robot.clone();
+        let hold_kp = Vector4::from(self.config.drive.hold_kp);
+        let hold_kd = Vector4::from(self.config.drive.hold_kd);
+        let mut saturated = false;
+        let mut applied = Vector4::zeros();
+        for _ in 0..substeps {
+            self.state = rk4_step(&params, &self.state, dt, |s| {
+                let wanted = match drive {
+                    Drive::Enabled => command,
+                    Drive::Braked { target, .. } => {
+                        (target - s.q).component_mul(&hold_kp) - s.qd.component_mul(&hold_kd)
+                    }
+                };
+                let u = wanted.zip_map(&effort, |w, e| w.clamp(-e, e));
+                saturated |= u != wanted;
+                applied = u;
+                let contact = self.compute_contact(s);
+                u + contact.joint_force - params.friction(&s.qd)
+                    + params.hard_stops(s, &limits.min, &limits.max)
+            });
+        }
+        self.applied = applied;
+        self.saturated = saturated;
+        self.contact = self.compute_contact(&self.state);
+        wear(&mut self.coat, &self.contact.patch, self.config.wear.preston_per_pa, 1e-3);
+        self.tick += 1;
+    }
+
+    fn compute_contact(&self, state: &State) -> Contact {
+        let q: [f64; 4] = state.q.into();
+        let motion = Motion {
+            pose: world_from_object(&self.config.geometry, &q),
+            head: head_origin(&self.config.geometry, &q),
+            qd: state.qd,
+            theta1: q[2],
+        };
+        contact(&self.config.geometry.belt, &self.object, &self.coat, &motion)
+    }
+
+    /// The joint state to publish for the current tick.
+    pub fn joint_state(&self) -> JointState {
+        let limits = &self.config.geometry.limits;
+        let mut flags = 0;
+        if let Drive::Braked { cause, .. } = self.drive {
+            flags |= drive_flags::BRAKED;
+            if cause == BrakeCause::Watchdog {
+                flags |= drive_flags::WATCHDOG_TRIPPED;
+            }
+        }
+        if (0..4).any(|j| self.state.q[j] <= limits.min[j] || self.state.q[j] >= limits.max[j]) {
+            flags |= drive_flags::AT_LIMIT;
+        }
+        if self.saturated {
+            flags |= drive_flags::SATURATED;
+        }
+        let mut sample = JointState {
+            tick: self.tick,
+            q: self.state.q.into(),
+            qd: self.state.qd.into(),
+            tau: self.applied.into(),
+            drive_flags: flags,
+            ..JointState::default()
+        };
+        sample.stamp.cell_time_ns = self.cell_time_ns();
+        sample
+    }
+
+    /// The contact wrench in the tool frame plus the sensor's offset, before bias and noise.
+    fn raw_wrench(&self) -> [f64; 6] {
+        let rotation = self.pose().rotation.inverse();
+        let force = rotation * self.contact.force;
+        let torque = rotation * self.contact.torque;
+        let o = self.config.sensor.raw_offset;
+        [
+            force.x + o[0],
+            force.y + o[1],
+            force.z + o[2],
+            torque.x + o[3],
+            torque.y + o[4],
+            torque.z + o[5],
+        ]
+    }
+
+    /// The wrench sample to publish for the current tick (draws the sensor noise).
+    pub fn wrench(&mut self) -> WrenchSample {
+        let raw = self.raw_wrench();
+        let force_noise = Normal::new(0.0, self.config.sensor.force_noise_n.max(0.0))
+            .unwrap_or_else(|_| unreachable!("σ ≥ 0"));
+        let torque_noise = Normal::new(0.0, self.config.sensor.torque_noise_n_m.max(0.0))
+            .unwrap_or_else(|_| unreachable!("σ ≥ 0"));
+        let mut value = [0.0; 6];
+        for (k, v) in value.iter_mut().enumerate() {
+            let noise = if k < 3 {
+                force_noise.sample(&mut self.rng)
+            } else {
+                torque_noise.sample(&mut self.rng)
+            };
+            *v = raw[k] - self.bias[k] + noise;
+        }
+        let mut sample = WrenchSample {
+            sensor_sequence: self.tick,
+            force: [value[0], value[1], value[2]],
+            torque: [value[3], value[4], value[5]],
+            sensor_flags: if self.biased { 0 } else { sensor_flags::UNBIASED },
+            ..WrenchSample::default()
+        };
+        sample.stamp.cell_time_ns = self.cell_time_ns();
+        sample
+    }
+
+    /// What a scan needs of this instant.
+    pub fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            q: self.state.q.into(),
+            pose: self.pose(),
+            coat: self.coat.clone(),
+            cell_time_ns: self.cell_time_ns(),
+        }
+    }
+
+    /// The scanner.
+    pub fn scanner(&self) -> &Scanner {
+        &self.scanner
+    }
+
+    /// Captures a view now (tests; the service renders from a [`Snapshot`] on its own thread).
+    pub fn capture(&self, capture: u64) -> (Vec<Point>, CaptureStats) {
+        self.scanner.capture(&self.object, &self.coat, &self.pose(), self.config.seed, capture)
+    }
+
+    /// The world x at which a face of the object (in the object frame, outward `normal`) sits
+    /// for joint positions `q` (its centroid), for tests that place a face on the belt.
+    pub fn face_centroid_world(&self, face: usize, q: &[f64; 4]) -> Vector3<f64> {
+        let pose = world_from_object(&self.config.geometry, q);
+        (pose * self.object.faces[face].centroid).coords
+    }
+}
