@@ -105,6 +105,22 @@ pub enum CallError {
     /// Receiving the reply failed.
     #[error(transparent)]
     Receive(#[from] ReceiveError),
+    /// No server of the service was running to take the request within the timeout.
+    #[error("{service}: no server took the request within {timeout:?}; is the service running?")]
+    NoServer {
+        /// Service name.
+        service: &'static str,
+        /// How long the caller waited.
+        timeout: Duration,
+    },
+    /// The server went away before it replied.
+    #[error(
+        "{service}: the server disconnected before replying; it may have crashed (check its log)"
+    )]
+    Disconnected {
+        /// Service name.
+        service: &'static str,
+    },
     /// No reply within the timeout.
     #[error(
         "{service}: no reply within {timeout:?}; is the service running? (check its heartbeat)"
@@ -656,10 +672,21 @@ where
         Ok(Pending { service: self.service, inner })
     }
 
-    /// Sends a request and waits up to `timeout` for its first reply.
+    /// Sends a request and waits up to `timeout` for its first reply. A request that reached no
+    /// server (the service is still starting) is sent again until one takes it.
     pub fn call(&self, request: Req, timeout: Duration) -> Result<Rep, CallError> {
-        let pending = self.request(request)?;
-        self.wait_reply(&pending, timeout)
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            let pending = self.request(request)?;
+            if pending.inner.number_of_server_connections() > 0 {
+                let left = deadline.saturating_duration_since(std::time::Instant::now());
+                return self.wait_reply(&pending, left);
+            }
+            if std::time::Instant::now() >= deadline {
+                return Err(CallError::NoServer { service: self.service, timeout });
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
     }
 
     /// Waits up to `timeout` for the next reply to `pending`.
@@ -673,11 +700,18 @@ where
             if let Some(reply) = pending.receive()? {
                 return Ok(reply);
             }
+            if !pending.is_connected() {
+                return Err(CallError::Disconnected { service: self.service });
+            }
             let now = std::time::Instant::now();
             if now >= deadline {
                 return Err(CallError::Timeout { service: self.service, timeout });
             }
-            wait_on(&self.reply_listener, self.service, deadline - now)?;
+            wait_on(
+                &self.reply_listener,
+                self.service,
+                (deadline - now).min(Duration::from_millis(50)),
+            )?;
         }
     }
 }

@@ -128,3 +128,16 @@ fn heartbeats_carry_the_loop_statistics_and_are_rate_limited() {
     assert_eq!(second.max_tick_ns, 0, "the maximum restarts with every heartbeat");
     assert!(beats.receive().unwrap().is_none());
 }
+
+#[test]
+fn a_call_without_a_server_says_so_instead_of_hanging() {
+    use sandcell_ipc::port::CallError;
+    let test = TestDomain::new("noserver");
+    let node = create_node("supervisor", test.domain()).unwrap();
+    let client = ROBOT_COMMAND.client(&node).unwrap();
+    let error = client
+        .call(DeviceRequest { request_id: 1, op: 1, arg: 0 }, Duration::from_millis(100))
+        .unwrap_err();
+    assert!(matches!(error, CallError::NoServer { .. }), "{error}");
+    assert!(error.to_string().contains("sandcell/robot/command"), "{error}");
+}

@@ -86,16 +86,43 @@ impl FaceCoat {
         }
     }
 
-    /// The cell under a point of the face (object frame), if it is inside the polygon's grid.
+    /// The cell under a point of the face (object frame). A point in a strip along the
+    /// polygon's edge, whose grid square has its centre outside the polygon, belongs to the
+    /// nearest cell within two squares; `None` farther out.
     pub fn cell_at(&self, p: &Point3<f64>) -> Option<usize> {
         let (u, v) = (p.coords.dot(&self.axes.0), p.coords.dot(&self.axes.1));
-        let i = ((u - self.origin_uv.0) / self.cell_m).floor();
-        let j = ((v - self.origin_uv.1) / self.cell_m).floor();
-        if i < 0.0 || j < 0.0 || i as usize >= self.size.0 || j as usize >= self.size.1 {
-            return None;
+        let i = ((u - self.origin_uv.0) / self.cell_m).floor() as i64;
+        let j = ((v - self.origin_uv.1) / self.cell_m).floor() as i64;
+        let at = |i: i64, j: i64| -> Option<usize> {
+            if i < 0 || j < 0 || i as usize >= self.size.0 || j as usize >= self.size.1 {
+                return None;
+            }
+            let k = self.index[j as usize * self.size.0 + i as usize];
+            (k != usize::MAX).then_some(k)
+        };
+        if let Some(k) = at(i, j) {
+            return Some(k);
         }
-        let k = self.index[j as usize * self.size.0 + i as usize];
-        (k != usize::MAX).then_some(k)
+        for ring in 1..=2i64 {
+            let mut best: Option<(f64, usize)> = None;
+            for dj in -ring..=ring {
+                for di in -ring..=ring {
+                    if di.abs() != ring && dj.abs() != ring {
+                        continue;
+                    }
+                    if let Some(k) = at(i + di, j + dj) {
+                        let d = (self.cells[k].centre - p).norm_squared();
+                        if best.is_none_or(|b| d < b.0) {
+                            best = Some((d, k));
+                        }
+                    }
+                }
+            }
+            if let Some((_, k)) = best {
+                return Some(k);
+            }
+        }
+        None
     }
 
     /// Fraction of the face's area whose coat is thinner than `threshold_m`.

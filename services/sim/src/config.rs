@@ -70,8 +70,8 @@ impl Default for DriveParams {
         Self {
             watchdog_ms: 5,
             substeps: 4,
-            hold_kp: [2.0e4, 2.0e4, 400.0, 100.0],
-            hold_kd: [800.0, 800.0, 8.0, 2.0],
+            hold_kp: [2.0e5, 2.0e5, 4000.0, 1000.0],
+            hold_kd: [4000.0, 4000.0, 19.0, 3.2],
             start: [0.0, 0.0, 0.0, 0.0],
         }
     }

@@ -85,6 +85,10 @@ pub fn contact(belt: &Belt, object: &Object, coat: &Coat, motion: &Motion) -> Co
     let support_w = pose * Point3::new(support.x as f64, support.y as f64, support.z as f64);
     let mut depth = support_w.x - belt.x_m;
     let mut deepest = support_w.coords;
+    // The coat adds at most its initial thickness: farther from the belt, nothing touches.
+    if depth < -coat.initial_m - 1e-6 {
+        return Contact { depth_m: depth, ..Contact::default() };
+    }
 
     // Coat cells of faces turned towards the belt, on their coated surface.
     let mut candidates: Vec<(usize, usize, f64, Vector3<f64>)> = Vec::new();

@@ -13,7 +13,7 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix3, Point3, Vector3};
-use parry3d::shape::ConvexPolyhedron;
+use parry3d::shape::{ConvexPolyhedron, TriMesh};
 use serde::Deserialize;
 
 /// Tolerance for a point to lie on a plane, m.
@@ -113,8 +113,11 @@ pub struct Object {
     pub faces: Vec<Face>,
     /// Vertices of the solid, m.
     pub vertices: Vec<Point3<f64>>,
-    /// The convex hull for ray casting and contact (f32, parry3d).
+    /// The convex hull for contact (f32, parry3d support map).
     pub hull: ConvexPolyhedron,
+    /// The hull's surface as a triangle mesh, for exact ray casting (parry3d's convex-polyhedron
+    /// ray cast iterates GJK to a tolerance of about a millimetre at scanner range).
+    pub mesh: TriMesh,
 }
 
 impl Object {
@@ -262,7 +265,10 @@ impl Object {
         let points: Vec<_> = vertices.iter().map(to_parry).collect();
         let hull = ConvexPolyhedron::from_convex_hull(&points)
             .ok_or_else(|| geometry("the solid is flat: it has no volume".into()))?;
-        Ok(Self { name, coat_m, faces, vertices, hull })
+        let (mesh_vertices, triangles) = hull.to_trimesh();
+        let mesh = TriMesh::new(mesh_vertices, triangles)
+            .map_err(|e| geometry(format!("its surface does not make a triangle mesh: {e}")))?;
+        Ok(Self { name, coat_m, faces, vertices, hull, mesh })
     }
 
     /// The sandable faces, with their indices.

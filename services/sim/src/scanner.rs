@@ -278,7 +278,7 @@ impl Scanner {
                     best = Some((t, n, kind));
                 }
             };
-            let object_hit = cast(&scene.object.hull, hull_pose, &origin, &dir, p.max_range_m);
+            let object_hit = cast(&scene.object.mesh, hull_pose, &origin, &dir, p.max_range_m);
             if let Some((_, n)) = object_hit {
                 let local_n = hull_pose.rotation.inverse() * n;
                 consider(object_hit, Hit::Object(scene.object.face_by_normal(&local_n)));

@@ -249,6 +249,9 @@ impl World {
         let mut saturated = false;
         let mut applied = Vector4::zeros();
         for _ in 0..substeps {
+            // The contact force is held over each sub-step (0.25 ms by default); the back
+            // plate's dynamics (k_e on tens of kg) are a hundred times slower.
+            let contact_force = self.compute_contact(&self.state).joint_force;
             self.state = rk4_step(&params, &self.state, dt, |s| {
                 let wanted = match drive {
                     Drive::Enabled => command,
@@ -259,8 +262,7 @@ impl World {
                 let u = wanted.zip_map(&effort, |w, e| w.clamp(-e, e));
                 saturated |= u != wanted;
                 applied = u;
-                let contact = self.compute_contact(s);
-                u + contact.joint_force - params.friction(&s.qd)
+                u + contact_force - params.friction(&s.qd)
                     + params.hard_stops(s, &limits.min, &limits.max)
             });
         }

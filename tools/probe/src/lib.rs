@@ -6,6 +6,7 @@
 //! JSON object per line on stdout, so scripts and the tests read it; logs go to stderr.
 
 mod cloud;
+mod hold;
 mod latency;
 mod stream;
 
@@ -24,6 +25,8 @@ pub enum ProbeCommand {
     CloudSend(cloud::CloudSendArgs),
     /// Receive one point cloud and checksum every byte of it.
     CloudRecv(cloud::CloudRecvArgs),
+    /// Hold the robot still with a PD law on the joint state (a stand-in controller).
+    Hold(hold::HoldArgs),
     /// Send time-stamped samples for a latency measurement (start the sink first).
     LatencySource(latency::SourceArgs),
     /// Receive time-stamped samples and report publish → receive latency.
@@ -37,6 +40,7 @@ pub fn run(command: ProbeCommand) -> anyhow::Result<()> {
         ProbeCommand::Listen(args) => stream::listen(args),
         ProbeCommand::CloudSend(args) => cloud::send(args),
         ProbeCommand::CloudRecv(args) => cloud::recv(args),
+        ProbeCommand::Hold(args) => hold::hold(args),
         ProbeCommand::LatencySource(args) => latency::source(args),
         ProbeCommand::LatencySink(args) => latency::sink(args),
     }
