@@ -503,3 +503,43 @@ mod tests {
         assert!(error.contains("dent.ply") && error.contains("not convex"), "{error}");
     }
 }
+
+#[cfg(test)]
+mod file_tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_convex_ply_loads_with_its_faces() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../objects/frustum.ply");
+        let object = Object::load(&path).unwrap();
+        assert_eq!(object.faces.len(), 6);
+        assert_eq!(object.sandable_faces().count(), 5);
+        let held = object.faces.iter().find(|f| !f.sandable).unwrap();
+        assert!((held.normal - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-6);
+        assert!((held.area_m2 - 0.1 * 0.08).abs() < 1e-6, "{}", held.area_m2);
+    }
+
+    #[test]
+    fn a_malformed_ply_is_named_with_the_problem() {
+        let dir = std::env::temp_dir().join(format!("sandcell-ply-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("broken.ply");
+        std::fs::write(
+            &path,
+            "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nend_header\n1\n",
+        )
+        .unwrap();
+        let error = Object::load(&path).unwrap_err().to_string();
+        assert!(error.contains("broken.ply"), "{error}");
+        std::fs::write(
+            &path,
+            "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n",
+        )
+        .unwrap();
+        let error = Object::load(&path).unwrap_err().to_string();
+        assert!(error.contains("broken.ply") && error.contains("`y`"), "{error}");
+        let text = Path::new("model.stl");
+        assert!(Object::load(text).unwrap_err().to_string().contains(".toml"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

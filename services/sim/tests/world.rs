@@ -283,7 +283,7 @@ fn removing_the_coat_cuts_the_overexposed_fraction_at_least_fivefold() {
 }
 
 #[test]
-fn the_second_object_loads_and_presses_like_the_first() {
+fn the_second_object_loads_and_the_scanner_sees_it() {
     let object = object("hex_box.toml");
     assert_eq!(object.sandable_faces().count(), 13);
     let world = World::new(SimConfig::default(), object);
