@@ -1,7 +1,8 @@
 //! # sandcell-pointcloud: point clouds for the modeler and the inspector
 //!
 //! Plain algorithms on [`Cloud`]s, no IPC: files ([`pcd`]), field limits and down-sampling
-//! ([`filter`]), Statistical Outlier Removal with PCL's semantics ([`sor`]).
+//! ([`filter`]), Statistical Outlier Removal with PCL's semantics ([`sor`]), normals
+//! ([`normals`]), ICP registration ([`icp`]).
 //!
 //! ```
 //! use sandcell_pointcloud::{Cloud, sor::{statistical_outlier_removal, SorParams}};
@@ -17,6 +18,8 @@
 
 mod cloud;
 pub mod filter;
+pub mod icp;
+pub mod normals;
 pub mod pcd;
 pub mod sor;
 
