@@ -18,6 +18,7 @@
 
 mod geometry;
 mod kinematics;
+pub mod polytope;
 
 pub use geometry::{Belt, CellGeometry, GeometryError, JointLimits, ScannerMount};
 pub use kinematics::{JOINTS, Joints, head_origin, world_from_object};

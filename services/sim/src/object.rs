@@ -12,12 +12,10 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Matrix3, Point3, Vector3};
+use nalgebra::{Point3, Vector3};
 use parry3d::shape::{ConvexPolyhedron, TriMesh};
+use sandcell_cell::polytope::{self, HalfSpace};
 use serde::Deserialize;
-
-/// Tolerance for a point to lie on a plane, m.
-const PLANE_TOLERANCE_M: f64 = 1e-7;
 
 /// An object file could not be used.
 #[derive(Debug, thiserror::Error)]
@@ -229,36 +227,37 @@ impl Object {
             )));
         }
         check_bounded(&planes).map_err(geometry)?;
-        let vertices = polytope_vertices(&planes);
+        let half_spaces: Vec<HalfSpace> = planes
+            .iter()
+            .map(|(_, normal, offset, _)| HalfSpace { normal: *normal, offset: *offset })
+            .collect();
+        let vertices = polytope::vertices(&half_spaces);
         if vertices.len() < 4 {
             return Err(geometry(
                 "the half-spaces have no common interior: the solid is empty; check the offsets"
                     .into(),
             ));
         }
+        let bounded = polytope::faces(&half_spaces, &vertices);
         let mut faces = Vec::with_capacity(planes.len());
-        for (face_name, normal, offset, sandable) in planes {
-            let on_plane: Vec<_> = vertices
-                .iter()
-                .filter(|v| (normal.dot(&v.coords) - offset).abs() < 1e-6)
-                .copied()
-                .collect();
-            if on_plane.len() < 3 {
+        for (plane, (face_name, normal, offset, sandable)) in planes.into_iter().enumerate() {
+            let Some(face) = bounded.iter().find(|f| f.plane == plane) else {
+                let touching = vertices
+                    .iter()
+                    .filter(|v| (normal.dot(&v.coords) - offset).abs() < 1e-6)
+                    .count();
                 return Err(geometry(format!(
-                    "face {face_name:?} touches the solid in {} vertices only, so it bounds no \
-                     face: remove it or correct its offset",
-                    on_plane.len()
+                    "face {face_name:?} touches the solid in {touching} vertices only, so it bounds \
+                     no face: remove it or correct its offset"
                 )));
-            }
-            let polygon = order_polygon(on_plane, &normal);
-            let (area_m2, centroid) = polygon_area_centroid(&polygon, &normal);
+            };
             faces.push(Face {
                 name: face_name,
                 normal,
                 offset,
-                polygon,
-                area_m2,
-                centroid,
+                polygon: face.polygon.clone(),
+                area_m2: face.area_m2,
+                centroid: face.centroid,
                 sandable,
             });
         }
@@ -311,63 +310,6 @@ fn check_bounded(planes: &[(String, Vector3<f64>, f64, bool)]) -> Result<(), Str
         }
     }
     Ok(())
-}
-
-/// Every vertex of the polytope {p : n_i·p ≤ d_i}: intersections of three planes that satisfy
-/// all constraints, without duplicates.
-fn polytope_vertices(planes: &[(String, Vector3<f64>, f64, bool)]) -> Vec<Point3<f64>> {
-    let mut vertices: Vec<Point3<f64>> = Vec::new();
-    let n = planes.len();
-    for i in 0..n {
-        for j in i + 1..n {
-            for k in j + 1..n {
-                let a = Matrix3::from_rows(&[
-                    planes[i].1.transpose(),
-                    planes[j].1.transpose(),
-                    planes[k].1.transpose(),
-                ]);
-                let Some(inverse) = a.try_inverse() else { continue };
-                if a.determinant().abs() < 1e-9 {
-                    continue;
-                }
-                let p = Point3::from(inverse * Vector3::new(planes[i].2, planes[j].2, planes[k].2));
-                let inside =
-                    planes.iter().all(|(_, m, d, _)| m.dot(&p.coords) <= d + PLANE_TOLERANCE_M);
-                if inside && !vertices.iter().any(|v| (v - p).norm() < 1e-7) {
-                    vertices.push(p);
-                }
-            }
-        }
-    }
-    vertices
-}
-
-/// Orders the vertices of a planar convex polygon counter-clockwise seen from outside.
-fn order_polygon(mut points: Vec<Point3<f64>>, normal: &Vector3<f64>) -> Vec<Point3<f64>> {
-    let centre =
-        points.iter().fold(Vector3::zeros(), |acc, p| acc + p.coords) / points.len() as f64;
-    let u = (points[0].coords - centre).normalize();
-    let v = normal.cross(&u);
-    points.sort_by(|a, b| {
-        let angle =
-            |p: &Point3<f64>| (p.coords - centre).dot(&v).atan2((p.coords - centre).dot(&u));
-        angle(a).total_cmp(&angle(b))
-    });
-    points
-}
-
-/// Area and centroid of a planar polygon.
-fn polygon_area_centroid(polygon: &[Point3<f64>], normal: &Vector3<f64>) -> (f64, Point3<f64>) {
-    let origin = polygon[0].coords;
-    let (mut area, mut weighted) = (0.0, Vector3::zeros());
-    for w in 1..polygon.len() - 1 {
-        let (a, b) = (polygon[w].coords - origin, polygon[w + 1].coords - origin);
-        let triangle = 0.5 * a.cross(&b).dot(normal);
-        area += triangle;
-        weighted += triangle * (origin + polygon[w].coords + polygon[w + 1].coords) / 3.0;
-    }
-    let centroid = if area.abs() > 0.0 { weighted / area } else { origin };
-    (area.abs(), Point3::from(centroid))
 }
 
 /// The vertex positions of a PLY file (ascii or binary), m.
