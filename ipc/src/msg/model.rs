@@ -34,6 +34,10 @@ pub struct Face {
     pub vertex_count: u32,
     /// Stable id of the face within its model (its index in [`ObjectModel::faces`]).
     pub face_id: u32,
+    /// 1 for a face to sand, 0 for the face the gripper holds.
+    pub sandable: u32,
+    /// Always 0.
+    pub reserved: u32,
 }
 
 impl Default for Face {
@@ -48,6 +52,8 @@ impl Default for Face {
             vertices: [[0.0; 3]; MAX_POLYGON_VERTICES],
             vertex_count: 0,
             face_id: 0,
+            sandable: 0,
+            reserved: 0,
         }
     }
 }

@@ -15,6 +15,8 @@
 
 use nalgebra::{Point3, Vector3};
 
+pub mod service;
+
 /// Inspection thresholds and selection settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct InspectParams {

@@ -4,9 +4,11 @@
 //! into the object frame by its joint angles, cut to the field limits, cleaned by Statistical
 //! Outlier Removal, registered by ICP against the views before it, merged, down-sampled and
 //! segmented into planes; the object model is the convex polytope of those planes and the grasp
-//! plane, one face per plane.
+//! plane, one face per plane. [`service`] is the process around it.
 
+pub mod convert;
 pub mod pipeline;
 pub mod segment;
+pub mod service;
 
 pub use pipeline::{Model, ModelError, ModelFace, ModelParams, View, ViewReport, build_model};
