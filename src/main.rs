@@ -30,6 +30,13 @@ enum Command {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Build the object model from a folder of PCD/PLY views and a views.toml manifest, and
+    /// print its faces.
+    Model {
+        /// The folder.
+        #[arg(long)]
+        views: std::path::PathBuf,
+    },
     /// IPC diagnostics: stream, receive and time samples through the cell's services.
     #[command(subcommand)]
     Probe(sandcell_probe::ProbeCommand),
@@ -81,6 +88,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             )
         }
         Command::Service { name, args } => service(&name, args),
+        Command::Model { views } => {
+            let model = sandcell_modeler::offline::model_folder(&views)?;
+            print!("{}", sandcell_modeler::offline::report(&model));
+            Ok(())
+        }
         Command::Probe(command) => sandcell_probe::run(command),
     }
 }

@@ -7,6 +7,7 @@
 //! plane, one face per plane. [`service`] is the process around it.
 
 pub mod convert;
+pub mod offline;
 pub mod pipeline;
 pub mod segment;
 pub mod service;

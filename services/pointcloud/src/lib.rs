@@ -1,6 +1,6 @@
 //! # sandcell-pointcloud: point clouds for the modeler and the inspector
 //!
-//! Plain algorithms on [`Cloud`]s, no IPC: files ([`pcd`]), field limits and down-sampling
+//! Plain algorithms on [`Cloud`]s, no IPC: files ([`pcd`], [`ply`]), field limits and down-sampling
 //! ([`filter`]), Statistical Outlier Removal with PCL's semantics ([`sor`]), normals
 //! ([`normals`]), ICP registration ([`icp`]).
 //!
@@ -21,6 +21,7 @@ pub mod filter;
 pub mod icp;
 pub mod normals;
 pub mod pcd;
+pub mod ply;
 pub mod sor;
 
 pub use cloud::Cloud;

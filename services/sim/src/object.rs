@@ -44,6 +44,9 @@ pub enum ObjectError {
         /// What is wrong and what to do.
         problem: String,
     },
+    /// The PLY file is malformed.
+    #[error("object file {0}")]
+    Ply(#[from] sandcell_pointcloud::ply::PlyError),
     /// The file's extension is neither `.toml` nor `.ply`.
     #[error(
         "object file {path}: unknown format; give a half-space file (.toml) or a convex mesh (.ply)"
@@ -128,9 +131,20 @@ impl Object {
                 Self::from_toml(&text, path)
             }
             Some("ply") => {
-                let file = std::fs::File::open(path)
-                    .map_err(|source| ObjectError::Read { path: path.to_owned(), source })?;
-                let vertices = read_ply_vertices(file, path)?;
+                let cloud = sandcell_pointcloud::ply::read_ply(path)?;
+                let vertices: Vec<Point3<f64>> = cloud
+                    .points
+                    .iter()
+                    .map(|p| Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+                    .collect();
+                if let Some(i) =
+                    vertices.iter().position(|v| !v.coords.iter().all(|c| c.is_finite()))
+                {
+                    return Err(ObjectError::Geometry {
+                        path: path.to_owned(),
+                        problem: format!("vertex {i} is not finite"),
+                    });
+                }
                 Self::from_convex_mesh(&vertices, path)
             }
             _ => Err(ObjectError::Format { path: path.to_owned() }),
@@ -310,51 +324,6 @@ fn check_bounded(planes: &[(String, Vector3<f64>, f64, bool)]) -> Result<(), Str
         }
     }
     Ok(())
-}
-
-/// The vertex positions of a PLY file (ascii or binary), m.
-fn read_ply_vertices(file: std::fs::File, path: &Path) -> Result<Vec<Point3<f64>>, ObjectError> {
-    use ply_rs_bw::parser::Parser;
-    use ply_rs_bw::ply::{DefaultElement, Property};
-    let mut reader = std::io::BufReader::new(file);
-    let ply = Parser::<DefaultElement>::new().read_ply(&mut reader).map_err(|e| {
-        ObjectError::Parse { path: path.to_owned(), message: format!("not a valid PLY file: {e}") }
-    })?;
-    let vertices = ply.payload.get("vertex").ok_or_else(|| ObjectError::Parse {
-        path: path.to_owned(),
-        message: "no `vertex` element".into(),
-    })?;
-    let coordinate = |element: &DefaultElement, key: &str, i: usize| -> Result<f64, ObjectError> {
-        let value = match element.get(key) {
-            Some(Property::Float(v)) => *v as f64,
-            Some(Property::Double(v)) => *v,
-            Some(Property::Int(v)) => *v as f64,
-            Some(Property::UInt(v)) => *v as f64,
-            Some(Property::Short(v)) => *v as f64,
-            Some(Property::UShort(v)) => *v as f64,
-            _ => {
-                return Err(ObjectError::Parse {
-                    path: path.to_owned(),
-                    message: format!("vertex {i} has no numeric property `{key}`"),
-                });
-            }
-        };
-        if value.is_finite() {
-            Ok(value)
-        } else {
-            Err(ObjectError::Parse {
-                path: path.to_owned(),
-                message: format!("vertex {i}: `{key}` is not finite"),
-            })
-        }
-    };
-    vertices
-        .iter()
-        .enumerate()
-        .map(|(i, v)| {
-            Ok(Point3::new(coordinate(v, "x", i)?, coordinate(v, "y", i)?, coordinate(v, "z", i)?))
-        })
-        .collect()
 }
 
 #[cfg(test)]

@@ -1,0 +1,141 @@
+//! `sandcell model --views DIR` on simulated views written as PCD and PLY files, and on bad
+//! input: missing files, bad manifests, truncated PCD, empty and all-NaN clouds.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use nalgebra::Vector4;
+use sandcell_pointcloud::{Cloud, pcd, ply};
+use sandcell_sim::SimConfig;
+use sandcell_sim::dynamics::State;
+use sandcell_sim::object::Object;
+use sandcell_sim::world::World;
+
+struct Folder(PathBuf);
+
+impl Drop for Folder {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn folder(tag: &str) -> Folder {
+    let dir = std::env::temp_dir().join(format!("sandcell-views-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    Folder(dir)
+}
+
+fn run_model(dir: &Path) -> (bool, String, String) {
+    let output = Command::new(env!("CARGO_BIN_EXE_sandcell"))
+        .args(["model", "--views"])
+        .arg(dir)
+        .output()
+        .unwrap();
+    (
+        output.status.success(),
+        String::from_utf8_lossy(&output.stdout).into(),
+        String::from_utf8_lossy(&output.stderr).into(),
+    )
+}
+
+fn poses() -> Vec<[f64; 4]> {
+    let mut poses: Vec<[f64; 4]> =
+        (0..8).map(|k| [0.0, 0.0, 0.0, -3.0 + k as f64 * core::f64::consts::FRAC_PI_4]).collect();
+    poses.push([0.0, 0.0, -0.17, 0.0]);
+    poses
+}
+
+fn manifest(entries: &[(String, [f64; 4])]) -> String {
+    entries.iter().map(|(file, q)| format!("[[view]]\nfile = \"{file}\"\nq = {q:?}\n\n")).collect()
+}
+
+#[test]
+fn a_folder_of_pcd_and_ply_views_gives_the_watch_box_model() {
+    let dir = folder("good");
+    let object =
+        Object::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("objects/watch_box.toml"))
+            .unwrap();
+    let mut world = World::new(SimConfig::default(), object);
+    let mut entries = Vec::new();
+    for (i, q) in poses().into_iter().enumerate() {
+        world.set_state(State { q: Vector4::from(q), qd: Vector4::zeros() });
+        let (points, _) = world.capture(i as u64 + 1);
+        let mut cloud = Cloud::with_capacity(points.len());
+        for p in points {
+            cloud.push([p.x, p.y, p.z], p.intensity);
+        }
+        let file = match i % 3 {
+            0 => {
+                let f = format!("view{i}.pcd");
+                pcd::write_pcd(&dir.0.join(&f), &cloud, pcd::Encoding::BinaryCompressed).unwrap();
+                f
+            }
+            1 => {
+                let f = format!("view{i}.pcd");
+                pcd::write_pcd(&dir.0.join(&f), &cloud, pcd::Encoding::Binary).unwrap();
+                f
+            }
+            _ => {
+                let f = format!("view{i}.ply");
+                ply::write_ply(&dir.0.join(&f), &cloud, true).unwrap();
+                f
+            }
+        };
+        entries.push((file, q));
+    }
+    std::fs::write(dir.0.join("views.toml"), manifest(&entries)).unwrap();
+    let (ok, stdout, stderr) = run_model(&dir.0);
+    assert!(ok, "{stderr}");
+    println!("{stdout}");
+    assert!(stdout.contains("faces: 14 (13 to sand)"), "{stdout}");
+    assert!(stdout.contains("(held by the gripper)"));
+}
+
+#[test]
+fn bad_view_folders_get_errors_naming_the_file_and_the_problem() {
+    let dir = folder("bad");
+    let q = [0.0; 4];
+    // No manifest.
+    let (ok, _, stderr) = run_model(&dir.0);
+    assert!(!ok && stderr.contains("views.toml"), "{stderr}");
+    // Unknown key.
+    std::fs::write(
+        dir.0.join("views.toml"),
+        "[[view]]\nfile = \"a.pcd\"\nq = [0, 0, 0, 0]\nangle = 3\n",
+    )
+    .unwrap();
+    let (ok, _, stderr) = run_model(&dir.0);
+    assert!(!ok && stderr.contains("views.toml") && stderr.contains("angle"), "{stderr}");
+    // A listed file that does not exist.
+    std::fs::write(dir.0.join("views.toml"), manifest(&[("missing.pcd".into(), q)])).unwrap();
+    let (ok, _, stderr) = run_model(&dir.0);
+    assert!(!ok && stderr.contains("missing.pcd"), "{stderr}");
+    // A truncated binary_compressed PCD.
+    let mut cloud = Cloud::default();
+    for i in 0..5000 {
+        cloud.push([i as f32 * 1e-5, 0.3, 0.3], 0.5);
+    }
+    pcd::write_pcd(&dir.0.join("cut.pcd"), &cloud, pcd::Encoding::BinaryCompressed).unwrap();
+    let bytes = std::fs::read(dir.0.join("cut.pcd")).unwrap();
+    std::fs::write(dir.0.join("cut.pcd"), &bytes[..bytes.len() / 2]).unwrap();
+    std::fs::write(dir.0.join("views.toml"), manifest(&[("cut.pcd".into(), q)])).unwrap();
+    let (ok, _, stderr) = run_model(&dir.0);
+    assert!(!ok && stderr.contains("cut.pcd") && stderr.contains("byte offset"), "{stderr}");
+    // An empty cloud and an all-NaN cloud.
+    pcd::write_pcd(&dir.0.join("empty.pcd"), &Cloud::default(), pcd::Encoding::Binary).unwrap();
+    let mut nan = Cloud::default();
+    for _ in 0..100 {
+        nan.push([f32::NAN, f32::INFINITY, 0.0], 0.0);
+    }
+    pcd::write_pcd(&dir.0.join("nan.pcd"), &nan, pcd::Encoding::Ascii).unwrap();
+    for file in ["empty.pcd", "nan.pcd"] {
+        std::fs::write(dir.0.join("views.toml"), manifest(&[(file.into(), q)])).unwrap();
+        let (ok, _, stderr) = run_model(&dir.0);
+        assert!(
+            !ok && stderr.contains("view 0 has 0 of its") && stderr.contains("field limits"),
+            "{file}: {stderr}"
+        );
+        assert!(!stderr.contains("panicked"), "{stderr}");
+    }
+}
