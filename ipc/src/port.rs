@@ -145,20 +145,29 @@ fn open_err(service: &str, port: &'static str, detail: impl Debug) -> OpenError 
     OpenError { service: service.to_owned(), port, detail: format!("{detail:?}") }
 }
 
-fn open_notifier(
+fn open_event(
     node: &CellNode,
     name: &str,
     max: usize,
-) -> Result<Notifier<ipc::Service>, OpenError> {
-    let event = node
-        .service_builder(&service_name(name, "event service")?)
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, OpenError> {
+    node.service_builder(&service_name(name, "event service")?)
         .event()
         .max_notifiers(max)
         .max_listeners(max)
         .max_nodes(max + 8)
         .open_or_create()
-        .map_err(|e| open_err(name, "event service", e))?;
-    event.notifier_builder().create().map_err(|e| open_err(name, "event notifier", e))
+        .map_err(|e| open_err(name, "event service", e))
+}
+
+fn open_notifier(
+    node: &CellNode,
+    name: &str,
+    max: usize,
+) -> Result<Notifier<ipc::Service>, OpenError> {
+    open_event(node, name, max)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| open_err(name, "event notifier", e))
 }
 
 fn open_listener(
@@ -166,15 +175,10 @@ fn open_listener(
     name: &str,
     max: usize,
 ) -> Result<Listener<ipc::Service>, OpenError> {
-    let event = node
-        .service_builder(&service_name(name, "event service")?)
-        .event()
-        .max_notifiers(max)
-        .max_listeners(max)
-        .max_nodes(max + 8)
-        .open_or_create()
-        .map_err(|e| open_err(name, "event service", e))?;
-    event.listener_builder().create().map_err(|e| open_err(name, "event listener", e))
+    open_event(node, name, max)?
+        .listener_builder()
+        .create()
+        .map_err(|e| open_err(name, "event listener", e))
 }
 
 /// Ports per event service: every publisher may notify every subscriber's listener.
