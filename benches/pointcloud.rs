@@ -146,12 +146,13 @@ fn icp_rows(smoke: bool, dir: &Path) {
             vec![]
         };
         let t = Target::new(target_loaded.points.clone(), normals).unwrap();
+        // Our convergence criterion (relative RMSE change below 1e-5) ends a run early; PCL's
+        // tool runs its 50 iterations.
         let params = IcpParams {
             method,
             max_correspondence_m: 0.02,
             max_iterations: 50,
             keep_fraction: 1.0,
-            relative_rmse_change: 1e-9,
             ..IcpParams::default()
         };
         let result = icp(&source_loaded.points, &t, Isometry3::identity(), &params).unwrap();
