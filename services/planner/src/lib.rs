@@ -1,0 +1,11 @@
+//! # sandcell-planner: what to sand in which order, and how to move there
+//!
+//! The plain core of the planner (CELL.md §1 step 3, §5), without IPC:
+//!
+//! - [`order`]: the face order over a cost matrix (paper eq. 12 evaluated on the planned
+//!   transitions): the paper's genetic algorithm, exact Held–Karp dynamic programming for up to
+//!   16 faces, and brute force to check both;
+//! - [`lspb`]: linear segments with parabolic blends, synchronised over the joints.
+
+pub mod lspb;
+pub mod order;
