@@ -5,7 +5,11 @@
 //! - [`order`]: the face order over a cost matrix (paper eq. 12 evaluated on the planned
 //!   transitions): the paper's genetic algorithm, exact Held–Karp dynamic programming for up to
 //!   16 faces, and brute force to check both;
-//! - [`lspb`]: linear segments with parabolic blends, synchronised over the joints.
+//! - [`lspb`]: linear segments with parabolic blends, synchronised over the joints;
+//! - [`poses`]: the joint poses that present each face to the belt;
+//! - [`path`]: straight transitions sampled by the object's motion, and their eq. 12 cost.
 
 pub mod lspb;
 pub mod order;
+pub mod path;
+pub mod poses;

@@ -178,13 +178,16 @@ pub struct GaParams {
 
 impl Default for GaParams {
     fn default() -> Self {
+        // Population, crossover, mutation and generations are the paper's; strong selection
+        // (tournaments of 20, 10 % elites) with random immigrants in place of duplicates was the
+        // best of the settings tried on the watch box.
         Self {
             population: 200,
             crossover: 0.9,
             mutation: 0.1,
             generations: 100,
-            elite: 2,
-            tournament: 3,
+            elite: 20,
+            tournament: 20,
             seed: 1,
         }
     }
@@ -269,6 +272,17 @@ pub fn genetic(cost: &[Vec<f64>], params: &GaParams) -> Result<Tour, OrderError>
                 mutate(&mut child, &mut rng);
             }
             next.push(child);
+        }
+        // Keep the population diverse: a child identical to one already in the next generation
+        // is replaced by a random order (an immigrant), so the search does not collapse onto
+        // one local optimum.
+        let mut seen = std::collections::HashSet::new();
+        for child in next.iter_mut() {
+            if !seen.insert(child.clone()) {
+                for k in (1..n).rev() {
+                    child.swap(k, rng.random_range(0..=k));
+                }
+            }
         }
         population = next;
         fitness = population.iter().map(|o| tour_cost(cost, o)).collect();

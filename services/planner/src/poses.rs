@@ -1,0 +1,153 @@
+//! Where the robot must be to present a face: to the belt for sanding, to the scanner for
+//! inspection.
+//!
+//! A face with outward normal n (object frame) points along +x of the world when
+//! `Rot_y(θ1) · Rot_z(θ2) · n = x̂`: θ2 = atan2(−n_y, n_x) turns it into the x–z plane, then
+//! θ1 = atan2(n_z, √(n_x² + n_y²)) tilts it to +x. A face pointing straight up leaves θ2 free; it
+//! takes the θ2 nearest the previous pose. Of the equivalent θ2 ± 2π the one nearest the
+//! previous pose is taken. x and y then put the face's centroid on the belt's contact line.
+
+use nalgebra::{Point3, Vector3};
+use sandcell_cell::{CellGeometry, Joints, world_from_object};
+
+/// A face to present, object frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FaceTarget {
+    /// Name, for messages.
+    pub name: String,
+    /// Outward unit normal.
+    pub normal: Vector3<f64>,
+    /// Centroid of the face polygon, m.
+    pub centroid: Point3<f64>,
+}
+
+/// A face cannot be presented.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error(
+    "face {face:?} cannot be presented to the belt: {joint} = {value:.3} is outside [{min:.3}, {max:.3}]"
+)]
+pub struct Unreachable {
+    /// The face.
+    pub face: String,
+    /// The joint that would leave its limits.
+    pub joint: &'static str,
+    /// The value it would need.
+    pub value: f64,
+    /// Its lower limit.
+    pub min: f64,
+    /// Its upper limit.
+    pub max: f64,
+}
+
+const NAMES: [&str; 4] = ["x", "y", "θ1", "θ2"];
+
+/// The pose that presents `face` with its centroid at the belt plane (`standoff_m` short of it)
+/// on the line y = 0, and θ2 nearest `near_theta2`.
+pub fn sanding_pose(
+    geometry: &CellGeometry,
+    face: &FaceTarget,
+    standoff_m: f64,
+    near_theta2: f64,
+) -> Result<Joints, Unreachable> {
+    let n = face.normal.normalize();
+    let horizontal = (n.x * n.x + n.y * n.y).sqrt();
+    let theta1 = n.z.atan2(horizontal);
+    let theta2 = if horizontal < 1e-9 { near_theta2 } else { (-n.y).atan2(n.x) };
+    // Of θ2 + 2πk within the limits, the nearest to the previous pose.
+    let limits = &geometry.limits;
+    let tau = core::f64::consts::TAU;
+    let theta2 = (-2..=2)
+        .map(|k| theta2 + k as f64 * tau)
+        .filter(|t| *t >= limits.min[3] && *t <= limits.max[3])
+        .min_by(|a, b| (a - near_theta2).abs().total_cmp(&(b - near_theta2).abs()))
+        .unwrap_or(theta2);
+    // With x = y = 0, where does the centroid land? Shift x, y to put it on the belt line.
+    let at_zero = world_from_object(geometry, &[0.0, 0.0, theta1, theta2]) * face.centroid;
+    let q = [geometry.belt.x_m - standoff_m - at_zero.x, -at_zero.y, theta1, theta2];
+    for j in 0..4 {
+        if q[j] < limits.min[j] || q[j] > limits.max[j] {
+            return Err(Unreachable {
+                face: face.name.clone(),
+                joint: NAMES[j],
+                value: q[j],
+                min: limits.min[j],
+                max: limits.max[j],
+            });
+        }
+    }
+    Ok(q)
+}
+
+/// Sanding poses for every face, each θ2 chosen near the previous face's; faces that cannot be
+/// presented are listed by name in the error.
+pub fn sanding_poses(
+    geometry: &CellGeometry,
+    faces: &[FaceTarget],
+    standoff_m: f64,
+) -> Result<Vec<Joints>, Vec<Unreachable>> {
+    let mut poses = Vec::with_capacity(faces.len());
+    let mut errors = Vec::new();
+    let mut near = 0.0;
+    for face in faces {
+        match sanding_pose(geometry, face, standoff_m, near) {
+            Ok(q) => {
+                near = q[3];
+                poses.push(q);
+            }
+            Err(e) => errors.push(e),
+        }
+    }
+    if errors.is_empty() { Ok(poses) } else { Err(errors) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn face(name: &str, normal: [f64; 3], centroid: [f64; 3]) -> FaceTarget {
+        FaceTarget {
+            name: name.into(),
+            normal: Vector3::from(normal).normalize(),
+            centroid: Point3::from(centroid),
+        }
+    }
+
+    #[test]
+    fn each_pose_turns_its_face_to_the_belt_with_the_centroid_on_the_belt_line() {
+        let g = CellGeometry::default();
+        let faces = [
+            face("top", [0.0, 0.0, 1.0], [0.0, 0.0, 0.06]),
+            face("side +x", [1.0, 0.0, 0.0], [0.06, 0.0, 0.03]),
+            face("side -y", [0.0, -1.0, 0.0], [0.0, -0.045, 0.03]),
+            face("chamfer +x+y", [1.0, 1.0, 0.0], [0.047, 0.047, 0.03]),
+            face("top chamfer -x", [-1.0, 0.0, 1.0], [-0.056, 0.0, 0.056]),
+        ];
+        let poses = sanding_poses(&g, &faces, 0.0).unwrap();
+        for (f, q) in faces.iter().zip(&poses) {
+            let pose = world_from_object(&g, q);
+            let n = pose.rotation * f.normal;
+            assert!((n - Vector3::x()).norm() < 1e-9, "{}: normal {n:?}", f.name);
+            let c = pose * f.centroid;
+            assert!(
+                (c.x - g.belt.x_m).abs() < 1e-9 && c.y.abs() < 1e-9,
+                "{}: centroid {c:?}",
+                f.name
+            );
+            assert!(g.limits.contains(q), "{}: {q:?}", f.name);
+        }
+    }
+
+    #[test]
+    fn a_face_pointing_down_is_reported_by_name() {
+        let g = CellGeometry::default();
+        let faces = [
+            face("top", [0.0, 0.0, 1.0], [0.0, 0.0, 0.06]),
+            face("underside", [1.0, 0.0, -1.0], [0.05, 0.0, 0.005]),
+        ];
+        let errors = sanding_poses(&g, &faces, 0.0).unwrap_err();
+        assert_eq!(errors.len(), 1);
+        assert_eq!(errors[0].face, "underside");
+        assert_eq!(errors[0].joint, "θ1");
+        assert!(errors[0].to_string().contains("\"underside\""));
+    }
+}
