@@ -201,10 +201,26 @@ fn translate(
 mod tests {
     use super::*;
 
-    fn temp(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("sandcell-pcd-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        dir.join(name)
+    /// A file in a folder of its own, removed with the folder when the guard drops.
+    struct Temp(PathBuf);
+
+    impl Temp {
+        fn new(name: &str) -> Self {
+            let dir =
+                std::env::temp_dir().join(format!("sandcell-pcd-{}-{name}", std::process::id()));
+            std::fs::create_dir_all(&dir).unwrap();
+            Self(dir)
+        }
+
+        fn file(&self, name: &str) -> PathBuf {
+            self.0.join(name)
+        }
+    }
+
+    impl Drop for Temp {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
     }
 
     fn sample() -> Cloud {
@@ -217,12 +233,13 @@ mod tests {
 
     #[test]
     fn every_encoding_round_trips() {
+        let dir = Temp::new("roundtrip");
         for (name, encoding) in [
             ("a.pcd", Encoding::Ascii),
             ("b.pcd", Encoding::Binary),
             ("c.pcd", Encoding::BinaryCompressed),
         ] {
-            let path = temp(name);
+            let path = dir.file(name);
             write_pcd(&path, &sample(), encoding).unwrap();
             let back = read_pcd(&path).unwrap();
             assert_eq!(back.len(), 1000, "{name}");
@@ -240,7 +257,8 @@ mod tests {
 
     #[test]
     fn a_truncated_compressed_file_names_the_file_and_the_offset() {
-        let path = temp("truncated.pcd");
+        let dir = Temp::new("truncated");
+        let path = dir.file("truncated.pcd");
         write_pcd(&path, &sample(), Encoding::BinaryCompressed).unwrap();
         let bytes = std::fs::read(&path).unwrap();
         std::fs::write(&path, &bytes[..bytes.len() - 100]).unwrap();
@@ -251,7 +269,8 @@ mod tests {
 
     #[test]
     fn a_bad_header_names_its_line_and_a_missing_field_is_named() {
-        let path = temp("header.pcd");
+        let dir = Temp::new("header");
+        let path = dir.file("header.pcd");
         std::fs::write(&path, "VERSION 0.7\nFIELDS x y z\nSIZE 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n1 2 3\n").unwrap();
         let error = read_pcd(&path).unwrap_err().to_string();
         assert!(error.contains("header.pcd") && error.contains("line"), "{error}");
