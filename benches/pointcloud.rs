@@ -52,15 +52,29 @@ fn pcl_sor(tool: &Path, input: &Path, output: &Path) -> (f64, Cloud) {
     (ms, read_pcd(output).expect("PCL's output"))
 }
 
+/// Runs of each SOR measurement; the best is reported (this machine's timings vary by tens of
+/// per cent from run to run).
+const SOR_RUNS: usize = 3;
+
 fn sor_row(label: &str, input: &Path, dir: &Path) {
     let cloud = read_pcd(input).unwrap();
-    let started = Instant::now();
-    let kept = statistical_outlier_removal(&cloud, &SorParams::default()).unwrap();
-    let ours_ms = started.elapsed().as_secs_f64() * 1e3;
+    let mut ours_ms = f64::MAX;
+    let mut kept = Vec::new();
+    for _ in 0..SOR_RUNS {
+        let started = Instant::now();
+        kept = statistical_outlier_removal(&cloud, &SorParams::default()).unwrap();
+        ours_ms = ours_ms.min(started.elapsed().as_secs_f64() * 1e3);
+    }
     let ours = cloud.select(&kept);
     match on_path("pcl_outlier_removal") {
         Some(tool) => {
-            let (pcl_ms, theirs) = pcl_sor(&tool, input, &dir.join("sor_pcl.pcd"));
+            let mut pcl_ms = f64::MAX;
+            let mut theirs = Cloud::default();
+            for _ in 0..SOR_RUNS {
+                let (ms, cloud) = pcl_sor(&tool, input, &dir.join("sor_pcl.pcd"));
+                pcl_ms = pcl_ms.min(ms);
+                theirs = cloud;
+            }
             let same = ours.points == theirs.points;
             println!(
                 "| SOR k=50, 1.0: {label} | {} | {} | {pcl_ms:.0} | {ours_ms:.0} | {:.1}× | {} |",
@@ -214,7 +228,9 @@ fn main() {
     let dir = work_dir();
     let table =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real/table_scene_lms400.pcd");
-    println!("| filter | points in | kept | PCL ms | ours ms | PCL / ours | outputs |");
+    println!(
+        "| filter | points in | kept | PCL ms (best of {SOR_RUNS}) | ours ms (best of {SOR_RUNS}) | PCL / ours | outputs |"
+    );
     println!("|---|---:|---:|---:|---:|---:|---|");
     sor_row("table_scene_lms400.pcd (real)", &table, &dir);
     // A simulated fine-profile capture, cut to 1 M points (200 k in smoke mode).

@@ -18,6 +18,10 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
 use crate::Cloud;
 
+/// Factor on the previous point's squared (k + 1)-th neighbour distance for the next point's
+/// radius query (1.15² would be the radius; measured fastest on the table scene).
+const RADIUS_SLACK: f32 = 1.15;
+
 /// Parameters of the filter.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SorParams {
@@ -73,28 +77,51 @@ pub fn mean_neighbour_distances(cloud: &Cloud, k: usize) -> Result<(Vec<f32>, us
             .map(|indices| {
                 let (tree, points) = (&tree, &points);
                 scope.spawn(move || {
+                    let mut neighbours = Vec::with_capacity(4 * wanted.get());
+                    let mut ranked: Vec<f32> = Vec::with_capacity(4 * wanted.get());
+                    // Squared radius expected to hold k + 1 neighbours: the previous point's
+                    // (k + 1)-th distance, a little enlarged. Neighbouring points of a scan have
+                    // similar neighbourhoods, and a radius query is about twice as fast as a
+                    // k-nearest query; when it finds too few, the k-nearest query answers.
+                    let mut radius2 = f32::INFINITY;
                     indices
                         .iter()
                         .map(|&i| {
                             let query = cloud.points[i];
-                            let neighbours = tree
-                                .query(&query)
-                                .nearest_n::<SquaredEuclidean<f32>>(wanted)
-                                .execute();
-                            let sum: f64 = neighbours
-                                .iter()
-                                .skip(1)
-                                .map(|n| {
-                                    f64::from(squared_distance_f32(
-                                        &query,
-                                        &points[n.item as usize],
-                                    ))
-                                    .sqrt()
-                                })
-                                .sum();
+                            neighbours.clear();
+                            if radius2.is_finite() {
+                                let found = tree
+                                    .query(&query)
+                                    .within::<SquaredEuclidean<f32>>(radius2)
+                                    .unsorted()
+                                    .execute();
+                                neighbours.extend(found.iter().map(|n| n.item as usize));
+                            }
+                            if neighbours.len() < wanted.get() {
+                                neighbours.clear();
+                                let found = tree
+                                    .query(&query)
+                                    .nearest_n::<SquaredEuclidean<f32>>(wanted)
+                                    .execute();
+                                neighbours.extend(found.iter().map(|n| n.item as usize));
+                            }
+                            // The k + 1 nearest, sorted by PCL's own distance arithmetic.
+                            ranked.clear();
+                            ranked.extend(
+                                neighbours
+                                    .iter()
+                                    .map(|&n| squared_distance_f32(&query, &points[n])),
+                            );
+                            let last = wanted.get() - 1;
+                            ranked.select_nth_unstable_by(last, f32::total_cmp);
+                            ranked.truncate(wanted.get());
+                            ranked.sort_unstable_by(f32::total_cmp);
+                            radius2 = ranked[last] * RADIUS_SLACK;
+                            let sum: f64 =
+                                ranked.iter().skip(1).map(|&d| f64::from(d).sqrt()).sum();
                             (sum / k.get() as f64) as f32
                         })
-                        .collect()
+                        .collect::<Vec<f32>>()
                 })
             })
             .collect();
