@@ -120,13 +120,18 @@ fn errors(estimate: &Isometry3<f64>, truth: &Isometry3<f64>) -> (f64, f64) {
     (e.rotation.angle().to_degrees(), e.translation.vector.norm() * 1e3)
 }
 
-fn icp_rows(smoke: bool, dir: &Path) {
+/// The watch box in a simulated cell, scanned at the fine profile (standard in smoke mode).
+fn simulated_world(smoke: bool) -> World {
     let object =
         Object::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("objects/watch_box.toml"))
             .unwrap();
     let mut config = SimConfig::default();
     config.scanner.profile = if smoke { Profile::Standard } else { Profile::Fine };
-    let world = World::new(config, object);
+    World::new(config, object)
+}
+
+fn icp_rows(smoke: bool, dir: &Path) {
+    let world = simulated_world(smoke);
     let target = object_frame(&world, [0.0, 0.0, 0.0, -3.0], 1);
     let view = object_frame(&world, [0.0, 0.0, 0.0, -3.0 + core::f64::consts::FRAC_PI_4], 2);
     let n = if smoke { 20_000 } else { 100_000 };
@@ -234,12 +239,7 @@ fn main() {
     println!("|---|---:|---:|---:|---:|---:|---|");
     sor_row("table_scene_lms400.pcd (real)", &table, &dir);
     // A simulated fine-profile capture, cut to 1 M points (200 k in smoke mode).
-    let object =
-        Object::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("objects/watch_box.toml"))
-            .unwrap();
-    let mut config = SimConfig::default();
-    config.scanner.profile = if smoke { Profile::Standard } else { Profile::Fine };
-    let world = World::new(config, object);
+    let world = simulated_world(smoke);
     let (points, _) = world.capture(1);
     let count = if smoke { 200_000 } else { 1_000_000 };
     let mut sim = Cloud::default();
