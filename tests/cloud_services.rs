@@ -72,10 +72,7 @@ fn the_modeler_and_inspector_processes_turn_scans_into_a_model_and_verdicts() {
                 .unwrap();
         let mut world = World::new(SimConfig::default(), object);
         assert!(call(ModelerOp::BeginScanSet, 1, 9).status.is_ok());
-        let mut poses: Vec<[f64; 4]> = (0..8)
-            .map(|k| [0.0, 0.0, 0.0, -3.0 + k as f64 * core::f64::consts::FRAC_PI_4])
-            .collect();
-        poses.push([0.0, 0.0, -0.17, 0.0]);
+        let poses = sandcell_cell::CellGeometry::default().scan_views(8);
         for (view, q) in poses.iter().enumerate() {
             let header = CloudHeader {
                 cloud_id: view as u64 + 1,

@@ -10,21 +10,13 @@ use sandcell_sim::dynamics::State;
 use sandcell_sim::object::Object;
 use sandcell_sim::world::World;
 
-/// The scan set: θ2 in 8 steps of 45°, plus one view tilted by θ1 for the top.
-fn scan_poses() -> Vec<[f64; 4]> {
-    let mut poses: Vec<[f64; 4]> =
-        (0..8).map(|k| [0.0, 0.0, 0.0, -3.0 + k as f64 * core::f64::consts::FRAC_PI_4]).collect();
-    poses.push([0.0, 0.0, -0.17, 0.0]);
-    poses
-}
-
 fn scan(object_file: &str) -> (World, Vec<View>) {
     let object =
         Object::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("objects").join(object_file))
             .unwrap();
     let mut world = World::new(SimConfig::default(), object);
     let mut views = Vec::new();
-    for (i, q) in scan_poses().into_iter().enumerate() {
+    for (i, q) in sandcell_cell::CellGeometry::default().scan_views(8).into_iter().enumerate() {
         world.set_state(State { q: Vector4::from(q), qd: Vector4::zeros() });
         let (points, _) = world.capture(i as u64 + 1);
         let mut cloud = Cloud::with_capacity(points.len());

@@ -39,13 +39,6 @@ fn run_model(dir: &Path) -> (bool, String, String) {
     )
 }
 
-fn poses() -> Vec<[f64; 4]> {
-    let mut poses: Vec<[f64; 4]> =
-        (0..8).map(|k| [0.0, 0.0, 0.0, -3.0 + k as f64 * core::f64::consts::FRAC_PI_4]).collect();
-    poses.push([0.0, 0.0, -0.17, 0.0]);
-    poses
-}
-
 fn manifest(entries: &[(String, [f64; 4])]) -> String {
     entries.iter().map(|(file, q)| format!("[[view]]\nfile = \"{file}\"\nq = {q:?}\n\n")).collect()
 }
@@ -58,7 +51,7 @@ fn a_folder_of_pcd_and_ply_views_gives_the_watch_box_model() {
             .unwrap();
     let mut world = World::new(SimConfig::default(), object);
     let mut entries = Vec::new();
-    for (i, q) in poses().into_iter().enumerate() {
+    for (i, q) in sandcell_cell::CellGeometry::default().scan_views(8).into_iter().enumerate() {
         world.set_state(State { q: Vector4::from(q), qd: Vector4::zeros() });
         let (points, _) = world.capture(i as u64 + 1);
         let mut cloud = Cloud::with_capacity(points.len());

@@ -137,6 +137,18 @@ pub struct GeometryError {
 }
 
 impl CellGeometry {
+    /// The joint poses of a scan set (CELL.md §1): `turns` views about θ2, evenly spaced from
+    /// −3.0 rad, then one view tilted by θ1 to its lower limit to see the top; x and y from the
+    /// scanner mount's scan pose.
+    pub fn scan_views(&self, turns: usize) -> Vec<Joints> {
+        let base = self.scanner.scan_pose;
+        let step = core::f64::consts::TAU / turns.max(1) as f64;
+        let mut poses: Vec<Joints> =
+            (0..turns).map(|k| [base[0], base[1], base[2], -3.0 + k as f64 * step]).collect();
+        poses.push([base[0], base[1], self.limits.min[2], base[3]]);
+        poses
+    }
+
     /// Checks every value for range and consistency.
     pub fn validate(&self) -> Result<(), GeometryError> {
         let err = |key: &str, value: String, expected| {

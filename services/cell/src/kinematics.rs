@@ -53,6 +53,18 @@ mod tests {
     }
 
     #[test]
+    fn a_scan_set_turns_in_even_steps_and_ends_with_a_tilted_view_within_the_limits() {
+        let g = CellGeometry::default();
+        let views = g.scan_views(8);
+        assert_eq!(views.len(), 9);
+        for pair in views[..8].windows(2) {
+            assert!((pair[1][3] - pair[0][3] - core::f64::consts::FRAC_PI_4).abs() < 1e-12);
+        }
+        assert_eq!(views[8][2], g.limits.min[2]);
+        assert!(views.iter().all(|q| g.limits.contains(q)));
+    }
+
+    #[test]
     fn default_geometry_is_valid_and_bad_values_are_named() {
         assert!(CellGeometry::default().validate().is_ok());
         let mut g = CellGeometry::default();
