@@ -88,7 +88,8 @@ pub struct SimConfig {
     /// The object description (`.toml` half-spaces or `.ply` convex mesh).
     pub object: PathBuf,
     /// In lockstep mode: how long to wait (wall clock) for the command of a tick before the tick
-    /// runs without it (and the watchdog counts it), ms.
+    /// runs without it (and the watchdog counts it), ms; 0 waits as long as it takes, which keeps
+    /// a run deterministic however loaded the machine is (the default).
     pub lockstep_wait_ms: u64,
     /// Real-time scheduling of the tick loop (realtime mode).
     pub realtime: RealtimeConfig,
@@ -112,7 +113,7 @@ impl Default for SimConfig {
             seed: 1,
             clock: ClockMode::Lockstep,
             object: PathBuf::from("objects/watch_box.toml"),
-            lockstep_wait_ms: 1000,
+            lockstep_wait_ms: 0,
             realtime: RealtimeConfig::default(),
             geometry: CellGeometry::default(),
             robot: RobotParams::default(),

@@ -151,7 +151,10 @@ fn tick_loop(
     let robot = ROBOT_COMMAND.server(&rt.node)?;
     let sensor = SENSOR_COMMAND.server(&rt.node)?;
     let mode = world.config().clock;
-    let lockstep_wait = Duration::from_millis(world.config().lockstep_wait_ms);
+    let lockstep_wait = match world.config().lockstep_wait_ms {
+        0 => None,
+        ms => Some(Duration::from_millis(ms)),
+    };
     let mut ticker = Ticker::new(1_000_000);
     rt.heartbeat.set_state(ServiceState::Ready);
     rt.heartbeat.beat(0)?;
@@ -215,18 +218,18 @@ fn publish(
     Ok(())
 }
 
-/// Lockstep: waits (up to `limit` of wall time) for the command answering the current tick,
-/// serving device requests and scans meanwhile.
+/// Lockstep: waits for the command answering the current tick (at most `limit` of wall time,
+/// if given), serving device requests and scans and sending heartbeats meanwhile.
 fn wait_for_command(
-    rt: &Runtime,
+    rt: &mut Runtime,
     world: &mut World,
     commands: &sandcell_ipc::port::Receiver<JointCommand>,
     robot: &Server<DeviceRequest, DeviceReply>,
     sensor: &Server<DeviceRequest, DeviceReply>,
     snapshots: &Receiver<SnapshotRequest>,
-    limit: Duration,
+    limit: Option<Duration>,
 ) -> anyhow::Result<Option<JointCommand>> {
-    let deadline = std::time::Instant::now() + limit;
+    let deadline = limit.map(|limit| std::time::Instant::now() + limit);
     loop {
         while let Some(sample) = commands.receive()? {
             let command = *sample.payload();
@@ -235,11 +238,14 @@ fn wait_for_command(
             }
         }
         serve(world, robot, sensor, snapshots)?;
+        rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
         let now = std::time::Instant::now();
-        if now >= deadline || rt.shutdown_requested() {
+        if deadline.is_some_and(|d| now >= d) || rt.shutdown_requested() {
             return Ok(None);
         }
-        commands.wait((deadline - now).min(Duration::from_millis(5)))?;
+        let left =
+            deadline.map_or(Duration::from_millis(5), |d| (d - now).min(Duration::from_millis(5)));
+        commands.wait(left)?;
     }
 }
 
