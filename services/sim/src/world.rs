@@ -204,8 +204,12 @@ impl World {
         }
     }
 
-    /// Releases the brake; torque commands apply again.
+    /// Releases the brake; torque commands apply again. Releasing drives that are already
+    /// enabled changes nothing (a repeated request must not reset the running command).
     pub fn release(&mut self) {
+        if self.drive == Drive::Enabled {
+            return;
+        }
         self.drive = Drive::Enabled;
         self.command = Vector4::zeros();
         self.last_command_tick = self.tick;
