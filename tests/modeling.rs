@@ -1,35 +1,13 @@
 //! The modeler's core on simulated scans: the 8 + 1 views of CELL.md §1 give the object's faces.
 
-use std::path::Path;
+mod common;
 
-use nalgebra::Vector4;
 use sandcell_modeler::{ModelParams, View, build_model};
 use sandcell_pointcloud::Cloud;
-use sandcell_sim::SimConfig;
-use sandcell_sim::dynamics::State;
-use sandcell_sim::object::Object;
 use sandcell_sim::world::World;
 
-fn scan(object_file: &str) -> (World, Vec<View>) {
-    let object =
-        Object::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("objects").join(object_file))
-            .unwrap();
-    let mut world = World::new(SimConfig::default(), object);
-    let mut views = Vec::new();
-    for (i, q) in sandcell_cell::CellGeometry::default().scan_views(8).into_iter().enumerate() {
-        world.set_state(State { q: Vector4::from(q), qd: Vector4::zeros() });
-        let (points, _) = world.capture(i as u64 + 1);
-        let mut cloud = Cloud::with_capacity(points.len());
-        for p in points {
-            cloud.push([p.x, p.y, p.z], p.intensity);
-        }
-        views.push(View { cloud, q });
-    }
-    (world, views)
-}
-
 fn check_model(object_file: &str) {
-    let (world, views) = scan(object_file);
+    let (world, views) = common::scan_set(object_file);
     let model =
         build_model(&views, &world.config().geometry, &ModelParams::default()).expect("model");
     let object = world.object();
@@ -111,7 +89,7 @@ fn icp_recovers_a_10_degree_20_mm_offset_between_two_views_and_refuses_unrelated
     use sandcell_pointcloud::icp::{IcpMethod, IcpParams, Target, icp};
     use sandcell_pointcloud::normals::estimate_normals;
 
-    let (world, views) = scan("watch_box.toml");
+    let (world, views) = common::scan_set("watch_box.toml");
     let target_points = object_frame_view(&world, &views[0]);
     let source_true = object_frame_view(&world, &views[1]);
     let offset = Isometry3::from_parts(
@@ -156,7 +134,7 @@ fn icp_recovers_a_10_degree_20_mm_offset_between_two_views_and_refuses_unrelated
     assert!(angle < 0.05 && shift < 0.1e-3, "error {angle}°, {} mm", shift * 1e3);
 
     // An unrelated cloud (the hex box seen from elsewhere) does not converge.
-    let (hex_world, hex_views) = scan("hex_box.toml");
+    let (hex_world, hex_views) = common::scan_set("hex_box.toml");
     let unrelated = object_frame_view(&hex_world, &hex_views[4]);
     let shifted: Vec<[f32; 3]> = unrelated.iter().map(|p| [p[0] + 0.3, p[1], p[2]]).collect();
     let result = icp(&shifted, &target, Isometry3::identity(), &final_params).unwrap();

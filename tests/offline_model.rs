@@ -1,15 +1,12 @@
 //! `sandcell model --views DIR` on simulated views written as PCD and PLY files, and on bad
 //! input: missing files, bad manifests, truncated PCD, empty and all-NaN clouds.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use nalgebra::Vector4;
 use sandcell_pointcloud::{Cloud, pcd, ply};
-use sandcell_sim::SimConfig;
-use sandcell_sim::dynamics::State;
-use sandcell_sim::object::Object;
-use sandcell_sim::world::World;
 
 struct Folder(PathBuf);
 
@@ -46,18 +43,10 @@ fn manifest(entries: &[(String, [f64; 4])]) -> String {
 #[test]
 fn a_folder_of_pcd_and_ply_views_gives_the_watch_box_model() {
     let dir = folder("good");
-    let object =
-        Object::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("objects/watch_box.toml"))
-            .unwrap();
-    let mut world = World::new(SimConfig::default(), object);
+    let (_, views) = common::scan_set("watch_box.toml");
     let mut entries = Vec::new();
-    for (i, q) in sandcell_cell::CellGeometry::default().scan_views(8).into_iter().enumerate() {
-        world.set_state(State { q: Vector4::from(q), qd: Vector4::zeros() });
-        let (points, _) = world.capture(i as u64 + 1);
-        let mut cloud = Cloud::with_capacity(points.len());
-        for p in points {
-            cloud.push([p.x, p.y, p.z], p.intensity);
-        }
+    for (i, view) in views.into_iter().enumerate() {
+        let (cloud, q) = (view.cloud, view.q);
         let file = match i % 3 {
             0 => {
                 let f = format!("view{i}.pcd");

@@ -109,3 +109,24 @@ pub fn shm_bytes_used(domain: &TestDomain) -> u64 {
         .map(|meta| meta.blocks() * 512)
         .sum()
 }
+
+/// The scan set of CELL.md §1 (8 turns of θ2 and one tilted view) of an object from `objects/`,
+/// captured by the simulator in-process, with the world that captured it.
+pub fn scan_set(object_file: &str) -> (sandcell_sim::world::World, Vec<sandcell_modeler::View>) {
+    use nalgebra::Vector4;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("objects").join(object_file);
+    let object = sandcell_sim::object::Object::load(&path).unwrap();
+    let mut world = sandcell_sim::world::World::new(sandcell_sim::SimConfig::default(), object);
+    let mut views = Vec::new();
+    for (i, q) in sandcell_cell::CellGeometry::default().scan_views(8).into_iter().enumerate() {
+        world
+            .set_state(sandcell_sim::dynamics::State { q: Vector4::from(q), qd: Vector4::zeros() });
+        let (points, _) = world.capture(i as u64 + 1);
+        let mut cloud = sandcell_pointcloud::Cloud::with_capacity(points.len());
+        for p in points {
+            cloud.push([p.x, p.y, p.z], p.intensity);
+        }
+        views.push(sandcell_modeler::View { cloud, q });
+    }
+    (world, views)
+}
