@@ -39,8 +39,11 @@ fn two_lockstep_runs_with_one_seed_publish_identical_samples() {
     assert_eq!(first["answered"], 2000, "{first}");
     assert_eq!(first["released"], true, "{first}");
     assert_eq!(first["state_gaps"], 0, "{first}");
-    assert_eq!(first["state_fingerprint"], second["state_fingerprint"]);
-    assert_eq!(first["wrench_fingerprint"], second["wrench_fingerprint"]);
+    for run in [&first, &second] {
+        assert_eq!(run["wrenches"], 2000, "every tick's wrench is fingerprinted: {run}");
+    }
+    assert_eq!(first["state_fingerprint"], second["state_fingerprint"], "{first}\n{second}");
+    assert_eq!(first["wrench_fingerprint"], second["wrench_fingerprint"], "{first}\n{second}");
     // Another seed draws other sensor noise: the fingerprint sees the difference.
     assert_ne!(first["wrench_fingerprint"], other["wrench_fingerprint"]);
 }

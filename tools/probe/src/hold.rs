@@ -131,6 +131,18 @@ pub(crate) fn hold(args: HoldArgs) -> anyhow::Result<()> {
         rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
         states.wait(Duration::from_millis(20))?;
     }
+    // The sim publishes each tick's wrench just after its joint state: take the wrenches of the
+    // ticks answered, which may still be on their way, so the fingerprint covers the same ticks.
+    let deadline = std::time::Instant::now() + Duration::from_secs(1);
+    while wrench_count < answered && std::time::Instant::now() < deadline {
+        while wrench_count < answered
+            && let Some(sample) = wrenches.receive()?
+        {
+            wrench_print.wrench(sample.payload());
+            wrench_count += 1;
+        }
+        wrenches.wait(Duration::from_millis(10))?;
+    }
     rt.stop();
     emit(&json!({
         "released": released,
