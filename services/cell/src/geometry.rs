@@ -3,6 +3,7 @@
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use crate::bodies::CellBodies;
 use crate::kinematics::{JOINTS, Joints};
 
 /// Limits of the four joints `[x, y, θ1, θ2]`.
@@ -109,6 +110,8 @@ pub struct CellGeometry {
     pub belt: Belt,
     /// The scanner.
     pub scanner: ScannerMount,
+    /// The fixed bodies the object must not run into, in W.
+    pub bodies: CellBodies,
 }
 
 impl Default for CellGeometry {
@@ -120,6 +123,7 @@ impl Default for CellGeometry {
             limits: JointLimits::default(),
             belt: Belt::default(),
             scanner: ScannerMount::default(),
+            bodies: CellBodies::default(),
         }
     }
 }
@@ -197,6 +201,25 @@ impl CellGeometry {
                 "scanner.horizontal-fov-rad",
                 self.scanner.horizontal_fov_rad.to_string(),
                 "below π",
+            );
+        }
+        for body in self.bodies.all() {
+            if !body.half_extents.iter().chain(&body.center).all(|v| v.is_finite())
+                || body.half_extents.iter().any(|h| *h <= 0.0)
+            {
+                return err(
+                    &format!("bodies: {}", body.name),
+                    format!("center {:?}, half-extents {:?}", body.center, body.half_extents),
+                    "finite numbers and positive half-extents",
+                );
+            }
+        }
+        let belt_face = self.bodies.belt_housing.corners().0[0];
+        if (belt_face - belt.x_m).abs() > 1e-9 {
+            return err(
+                "bodies.belt-housing",
+                format!("front face at x = {belt_face}"),
+                "the housing's -x face is the belt surface: it must lie at belt.x-m",
             );
         }
         let axis = Vector3::from(self.scanner.look_at) - Vector3::from(self.scanner.position);

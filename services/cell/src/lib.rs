@@ -16,9 +16,11 @@
 //! carries θ1 and θ2 is therefore mounted `head_offset_x_m` = 0.10 m ahead of the x carriage, a
 //! fixed mechanical offset like z0.
 
+pub mod bodies;
 mod geometry;
 mod kinematics;
 pub mod polytope;
 
+pub use bodies::{BoxBody, CellBodies, gripper_boxes};
 pub use geometry::{Belt, CellGeometry, GeometryError, JointLimits, ScannerMount};
 pub use kinematics::{JOINTS, Joints, head_origin, world_from_object};

@@ -1,14 +1,14 @@
 //! The structured-light scanner: a pinhole camera at the scan station that ray-casts every pixel
-//! against the object, the gripper fingers, the holder plate and the floor (parry3d), with range
+//! against the object, the gripper's jaws, the holder plate and the floor (parry3d), with range
 //! noise, flying pixels and overexposure from the remaining glossy coat (CELL.md §4).
 
-use nalgebra::{Isometry3, Point3, Translation3, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
 use parry3d::query::Ray;
 use parry3d::shape::{Cuboid, Shape};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use sandcell_cell::ScannerMount;
+use sandcell_cell::{BoxBody, ScannerMount, gripper_boxes};
 use sandcell_ipc::msg::Point;
 use serde::{Deserialize, Serialize};
 
@@ -81,7 +81,7 @@ impl Default for ScannerParams {
 pub struct CaptureStats {
     /// Points on the object.
     pub object_points: usize,
-    /// Points on the gripper fingers and the holder plate.
+    /// Points on the gripper (jaws and holder plate).
     pub fixture_points: usize,
     /// Flying pixels.
     pub outliers: usize,
@@ -94,7 +94,7 @@ pub struct CaptureStats {
 enum Hit {
     /// The object's face (index into its faces).
     Object(usize),
-    /// A fixture part (fingers, holder plate).
+    /// A gripper part (jaws, holder plate).
     Fixture,
     /// The floor plate.
     Floor,
@@ -109,32 +109,22 @@ struct Scene<'a> {
     floor: (Cuboid, Isometry3<f64>),
 }
 
-/// The gripper fingers and the holder plate, as cuboids in W: the plate under the object's
-/// bottom, one finger at each side of the object's footprint.
-pub fn fixture_boxes(
+/// A box body placed in W: its parry3d cuboid and pose.
+fn placed(body: &BoxBody, frame: &Isometry3<f64>) -> (Cuboid, Isometry3<f64>) {
+    let h = body.half_extents;
+    (
+        Cuboid::new(parry3d::math::Vector::new(h[0] as f32, h[1] as f32, h[2] as f32)),
+        frame * body.pose(),
+    )
+}
+
+/// The gripper (holder plate and jaws, [`gripper_boxes`]) as cuboids in W.
+fn fixture_boxes(
     object: &Object,
     world_from_object: &Isometry3<f64>,
 ) -> Vec<(Cuboid, Isometry3<f64>)> {
-    let (min, max) = object
-        .vertices
-        .iter()
-        .fold((Vector3::repeat(f64::MAX), Vector3::repeat(f64::MIN)), |(lo, hi), v| {
-            (lo.inf(&v.coords), hi.sup(&v.coords))
-        });
-    let centre = (min + max) / 2.0;
-    let half = (max - min) / 2.0;
-    let cuboid = |hx: f64, hy: f64, hz: f64| {
-        Cuboid::new(parry3d::math::Vector::new(hx as f32, hy as f32, hz as f32))
-    };
-    let at = |x: f64, y: f64, z: f64| world_from_object * Translation3::new(x, y, z);
-    let (finger_t, finger_w, finger_h) = (0.003, 0.010, 0.005);
-    vec![
-        (cuboid(half.x * 0.75, half.y * 0.75, 0.006), at(centre.x, centre.y, min.z - 0.006)),
-        (cuboid(finger_t, finger_w, finger_h), at(max.x + finger_t, centre.y, min.z + finger_h)),
-        (cuboid(finger_t, finger_w, finger_h), at(min.x - finger_t, centre.y, min.z + finger_h)),
-        (cuboid(finger_w, finger_t, finger_h), at(centre.x, max.y + finger_t, min.z + finger_h)),
-        (cuboid(finger_w, finger_t, finger_h), at(centre.x, min.y - finger_t, min.z + finger_h)),
-    ]
+    let (min, max) = object.bounds();
+    gripper_boxes(&min, &max).iter().map(|body| placed(body, world_from_object)).collect()
 }
 
 fn to_parry(v: &Vector3<f64>) -> parry3d::math::Vector {
@@ -161,13 +151,14 @@ fn cast(
 #[derive(Debug, Clone)]
 pub struct Scanner {
     mount: ScannerMount,
+    floor: BoxBody,
     params: ScannerParams,
 }
 
 impl Scanner {
-    /// A scanner at `mount` with `params`.
-    pub fn new(mount: ScannerMount, params: ScannerParams) -> Self {
-        Self { mount, params }
+    /// A scanner at `mount` with `params`, seeing the object in front of `floor`.
+    pub fn new(mount: ScannerMount, floor: BoxBody, params: ScannerParams) -> Self {
+        Self { mount, floor, params }
     }
 
     /// The settings.
@@ -196,10 +187,7 @@ impl Scanner {
             coat,
             world_from_object: *world_from_object,
             fixtures: fixture_boxes(object, world_from_object),
-            floor: (
-                Cuboid::new(parry3d::math::Vector::new(2.0, 2.0, 0.01)),
-                Isometry3::translation(0.3, 0.0, -0.01),
-            ),
+            floor: placed(&self.floor, &Isometry3::identity()),
         };
         let (width, height) = self.params.profile.resolution();
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 8);

@@ -118,7 +118,11 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     let scanner_thread = {
         let shutdown = rt.shutdown_flag();
         let object = object.clone();
-        let scanner = Scanner::new(config.geometry.scanner.clone(), config.scanner.clone());
+        let scanner = Scanner::new(
+            config.geometry.scanner.clone(),
+            config.geometry.bodies.floor_plate.clone(),
+            config.scanner.clone(),
+        );
         let seed = config.seed;
         std::thread::Builder::new()
             .name("scanner".into())

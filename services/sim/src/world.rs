@@ -86,7 +86,11 @@ impl World {
     /// braked (they start when released).
     pub fn new(config: SimConfig, object: Object) -> Self {
         let coat = Coat::new(&object, config.wear.cell_m);
-        let scanner = Scanner::new(config.geometry.scanner.clone(), config.scanner.clone());
+        let scanner = Scanner::new(
+            config.geometry.scanner.clone(),
+            config.geometry.bodies.floor_plate.clone(),
+            config.scanner.clone(),
+        );
         let q = Vector4::from(config.drive.start);
         let rng = ChaCha8Rng::seed_from_u64(config.seed);
         Self {
