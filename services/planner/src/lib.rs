@@ -7,9 +7,20 @@
 //!   16 faces, and brute force to check both;
 //! - [`lspb`]: linear segments with parabolic blends, synchronised over the joints;
 //! - [`poses`]: the joint poses that present each face to the belt;
-//! - [`path`]: straight transitions sampled by the object's motion, and their eq. 12 cost.
+//! - [`path`]: straight transitions sampled by the object's motion, and their eq. 12 cost;
+//! - [`collision`]: GJK checks of a pose against the cell's convex bodies, with a margin;
+//! - [`transition`]: collision-free transitions: the straight line, the retract-move-approach
+//!   repair, RRT-Connect with shortcuts;
+//! - [`trajectory`]: time scaling of a transition's legs into 1 kHz samples;
+//! - [`job`]: the plan of a whole job: poses, order, segments;
+//! - [`config`]: the planner's settings.
 
+pub mod collision;
+pub mod config;
+pub mod job;
 pub mod lspb;
 pub mod order;
 pub mod path;
 pub mod poses;
+pub mod trajectory;
+pub mod transition;

@@ -1,6 +1,6 @@
 //! Linear segments with parabolic blends (Spong): accelerate at `a_max`, cruise at `v_max`,
-//! decelerate; triangular when the move is too short to reach `v_max`. Several joints are
-//! synchronised: each is scaled to finish at the slowest joint's duration.
+//! decelerate; triangular when the move is too short to reach `v_max`. Several joints move
+//! together along the straight line between their end points, finishing at the same time.
 
 /// One joint's profile from rest at `q0` to rest at `q1`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -20,7 +20,7 @@ pub struct Profile {
 }
 
 /// The limits of a profile are not usable.
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Debug, Clone, thiserror::Error, PartialEq)]
 #[error(
     "joint {joint}: velocity limit {velocity} and acceleration limit {acceleration} must be positive and finite"
 )]
@@ -72,24 +72,6 @@ impl Profile {
         }
     }
 
-    /// The profile stretched to last `duration_s` (≥ its own), keeping the blend fraction and so
-    /// needing less velocity and acceleration.
-    pub fn stretched(&self, duration_s: f64) -> Self {
-        if self.q1 == self.q0 {
-            // A joint that does not move waits at rest for the others.
-            return Self { duration_s, ..*self };
-        }
-        if duration_s <= self.duration_s {
-            return *self;
-        }
-        let ratio = self.blend_s / self.duration_s;
-        let blend = ratio * duration_s;
-        let distance = self.q1 - self.q0;
-        // distance = v · (T − t_b) with v = a · t_b.
-        let velocity = distance / (duration_s - blend);
-        Self { duration_s, blend_s: blend, velocity, acceleration: velocity / blend, ..*self }
-    }
-
     /// Position, velocity and acceleration at time `t` (clamped to the profile).
     pub fn sample(&self, t: f64) -> (f64, f64, f64) {
         if self.duration_s == 0.0 {
@@ -108,22 +90,45 @@ impl Profile {
     }
 }
 
-/// Profiles for all joints from `q0` to `q1`, finishing together at the slowest joint's time.
+/// Profiles for all joints from `q0` to `q1` along the straight line between them: one LSPB
+/// in the path parameter s ∈ [0, 1], as fast as the tightest joint allows (velocity
+/// `min_j v_j / |Δq_j|`, acceleration `min_j a_j / |Δq_j|`), so every joint starts, blends and
+/// finishes together and every sample lies on the line the collision checks sampled.
 pub fn synchronised(
     q0: &[f64],
     q1: &[f64],
     v_max: &[f64],
     a_max: &[f64],
 ) -> Result<Vec<Profile>, LimitError> {
+    let (mut v_s, mut a_s) = (f64::INFINITY, f64::INFINITY);
     for j in 0..q0.len() {
         if !(v_max[j].is_finite() && v_max[j] > 0.0 && a_max[j].is_finite() && a_max[j] > 0.0) {
             return Err(LimitError { joint: j, velocity: v_max[j], acceleration: a_max[j] });
         }
+        let distance = (q1[j] - q0[j]).abs();
+        if distance > 0.0 {
+            v_s = v_s.min(v_max[j] / distance);
+            a_s = a_s.min(a_max[j] / distance);
+        }
     }
-    let fastest: Vec<Profile> =
-        (0..q0.len()).map(|j| Profile::fastest(q0[j], q1[j], v_max[j], a_max[j])).collect();
-    let duration = fastest.iter().map(|p| p.duration_s).fold(0.0, f64::max);
-    Ok(fastest.iter().map(|p| p.stretched(duration)).collect())
+    let s = if v_s.is_finite() {
+        Profile::fastest(0.0, 1.0, v_s, a_s)
+    } else {
+        Profile::fastest(0.0, 0.0, 1.0, 1.0)
+    };
+    Ok((0..q0.len())
+        .map(|j| {
+            let d = q1[j] - q0[j];
+            Profile {
+                q0: q0[j],
+                q1: q1[j],
+                duration_s: s.duration_s,
+                blend_s: s.blend_s,
+                velocity: d * s.velocity,
+                acceleration: d * s.acceleration,
+            }
+        })
+        .collect())
 }
 
 #[cfg(test)]
@@ -167,6 +172,23 @@ mod tests {
             synchronised(&[0.0, 0.0, 0.0, 0.0], &[0.5, -0.2, 1.2, -3.0], &V, &A).unwrap();
         assert!(profiles[0].blend_s < profiles[0].duration_s / 2.0, "trapezoid");
         check(&profiles);
+    }
+
+    #[test]
+    fn every_sample_lies_on_the_straight_line() {
+        let (q0, q1) = ([0.1, 0.2, 0.0, 3.0], [0.5, -0.2, 1.2, -3.0]);
+        let profiles = synchronised(&q0, &q1, &V, &A).unwrap();
+        let duration = profiles[0].duration_s;
+        for k in 0..=100 {
+            let t = duration * k as f64 / 100.0;
+            let f = (profiles[0].sample(t).0 - q0[0]) / (q1[0] - q0[0]);
+            for (j, p) in profiles.iter().enumerate() {
+                let on_line = q0[j] + f * (q1[j] - q0[j]);
+                assert!((p.sample(t).0 - on_line).abs() < 1e-12, "joint {j} leaves the line");
+            }
+        }
+        // The tightest joint (θ2 here) uses its full velocity.
+        assert!((profiles[3].velocity.abs() - V[3]).abs() < 1e-12, "{:?}", profiles[3]);
     }
 
     #[test]

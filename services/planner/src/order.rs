@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 pub const HELD_KARP_MAX_FACES: usize = 16;
 
 /// A face order could not be computed.
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Debug, Clone, thiserror::Error, PartialEq)]
 pub enum OrderError {
     /// The cost matrix is not square, or has no face.
     #[error(
@@ -158,7 +158,8 @@ pub fn brute_force(cost: &[Vec<f64>]) -> Result<Tour, OrderError> {
 }
 
 /// Settings of the genetic algorithm (the paper's numbers by default).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
 pub struct GaParams {
     /// Individuals per generation.
     pub population: usize,
@@ -179,8 +180,9 @@ pub struct GaParams {
 impl Default for GaParams {
     fn default() -> Self {
         // Population, crossover, mutation and generations are the paper's; strong selection
-        // (tournaments of 20, 10 % elites) with random immigrants in place of duplicates was the
-        // best of the settings tried on the watch box.
+        // (tournaments of 20, 10 % elites) with duplicates mutated until new was the best of
+        // the settings tried on the watch box (100 of 100 seeds optimal; tournaments of 2 with
+        // 2 elites: 19).
         Self {
             population: 200,
             crossover: 0.9,
@@ -231,8 +233,27 @@ fn mutate(order: &mut [usize], rng: &mut ChaCha8Rng) {
     }
 }
 
+/// The greedy tour: from the start, always on to the cheapest face not yet visited.
+fn nearest_neighbour(cost: &[Vec<f64>]) -> Vec<usize> {
+    let n = cost.len() - 1;
+    let mut visited = vec![false; n + 1];
+    let mut order = Vec::with_capacity(n);
+    let mut at = 0;
+    for _ in 0..n {
+        let next = (1..=n)
+            .filter(|&b| !visited[b])
+            .min_by(|&a, &b| cost[at][a].total_cmp(&cost[at][b]))
+            .unwrap_or(1);
+        visited[next] = true;
+        order.push(next);
+        at = next;
+    }
+    order
+}
+
 /// The paper's genetic algorithm: permutation encoding, tournament selection, order crossover,
-/// swap/inversion mutation, elitism. Deterministic for a seed.
+/// swap/inversion mutation, elitism; the first individual is the nearest-neighbour tour.
+/// Deterministic for a seed.
 pub fn genetic(cost: &[Vec<f64>], params: &GaParams) -> Result<Tour, OrderError> {
     let n = check(cost)?;
     let mut rng = ChaCha8Rng::seed_from_u64(params.seed);
@@ -249,6 +270,9 @@ pub fn genetic(cost: &[Vec<f64>], params: &GaParams) -> Result<Tour, OrderError>
             order
         })
         .collect();
+    // One individual is the greedy nearest-neighbour tour, so the search starts from a
+    // reasonable order as well as from random ones.
+    population[0] = nearest_neighbour(cost);
     let mut fitness: Vec<f64> = population.iter().map(|o| tour_cost(cost, o)).collect();
     for _ in 0..params.generations {
         let mut ranked: Vec<usize> = (0..size).collect();
@@ -274,14 +298,14 @@ pub fn genetic(cost: &[Vec<f64>], params: &GaParams) -> Result<Tour, OrderError>
             next.push(child);
         }
         // Keep the population diverse: a child identical to one already in the next generation
-        // is replaced by a random order (an immigrant), so the search does not collapse onto
-        // one local optimum.
+        // is mutated again until it is new, so the search explores around the good orders
+        // instead of filling up with copies of one.
         let mut seen = std::collections::HashSet::new();
         for child in next.iter_mut() {
-            if !seen.insert(child.clone()) {
-                for k in (1..n).rev() {
-                    child.swap(k, rng.random_range(0..=k));
-                }
+            let mut tries = 0;
+            while !seen.insert(child.clone()) && tries < 8 {
+                mutate(child, &mut rng);
+                tries += 1;
             }
         }
         population = next;

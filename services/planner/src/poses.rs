@@ -22,7 +22,7 @@ pub struct FaceTarget {
 }
 
 /// A face cannot be presented.
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Debug, Clone, thiserror::Error, PartialEq)]
 #[error(
     "face {face:?} cannot be presented to the belt: {joint} = {value:.3} is outside [{min:.3}, {max:.3}]"
 )]
@@ -53,14 +53,8 @@ pub fn sanding_pose(
     let horizontal = (n.x * n.x + n.y * n.y).sqrt();
     let theta1 = n.z.atan2(horizontal);
     let theta2 = if horizontal < 1e-9 { near_theta2 } else { (-n.y).atan2(n.x) };
-    // Of θ2 + 2πk within the limits, the nearest to the previous pose.
     let limits = &geometry.limits;
-    let tau = core::f64::consts::TAU;
-    let theta2 = (-2..=2)
-        .map(|k| theta2 + k as f64 * tau)
-        .filter(|t| *t >= limits.min[3] && *t <= limits.max[3])
-        .min_by(|a, b| (a - near_theta2).abs().total_cmp(&(b - near_theta2).abs()))
-        .unwrap_or(theta2);
+    let theta2 = nearest_turn(geometry, theta2, near_theta2);
     // With x = y = 0, where does the centroid land? Shift x, y to put it on the belt line.
     let at_zero = world_from_object(geometry, &[0.0, 0.0, theta1, theta2]) * face.centroid;
     let q = [geometry.belt.x_m - standoff_m - at_zero.x, -at_zero.y, theta1, theta2];
@@ -76,6 +70,35 @@ pub fn sanding_pose(
         }
     }
     Ok(q)
+}
+
+/// Of `theta2 + 2πk` within the limits, the one nearest `near`.
+fn nearest_turn(geometry: &CellGeometry, theta2: f64, near: f64) -> f64 {
+    let limits = &geometry.limits;
+    (-2..=2)
+        .map(|k| theta2 + k as f64 * core::f64::consts::TAU)
+        .filter(|t| *t >= limits.min[3] && *t <= limits.max[3])
+        .min_by(|a, b| (a - near).abs().total_cmp(&(b - near).abs()))
+        .unwrap_or(theta2)
+}
+
+/// The scan-station pose that shows `face` to the scanner for inspection: x and y of the scan
+/// pose, θ2 turning the face's horizontal direction towards the scanner (nearest
+/// `near_theta2`), θ1 tilting its normal to the scanner's elevation as far as the θ1 limits
+/// allow (a face pointing up is seen from above at the lower limit).
+pub fn inspection_pose(geometry: &CellGeometry, face: &FaceTarget, near_theta2: f64) -> Joints {
+    let n = face.normal.normalize();
+    let base = geometry.scanner.scan_pose;
+    let head = sandcell_cell::head_origin(geometry, &base);
+    let to_scanner = Vector3::from(geometry.scanner.position) - head;
+    let azimuth = to_scanner.y.atan2(to_scanner.x);
+    let elevation = to_scanner.z.atan2(to_scanner.xy().norm());
+    let horizontal = n.xy().norm();
+    let theta2 = if horizontal < 1e-9 { near_theta2 } else { azimuth - n.y.atan2(n.x) };
+    let theta2 = nearest_turn(geometry, theta2, near_theta2);
+    let limits = &geometry.limits;
+    let theta1 = (elevation - n.z.atan2(horizontal)).clamp(limits.min[2], limits.max[2]);
+    [base[0], base[1], theta1, theta2]
 }
 
 /// Sanding poses for every face, each θ2 chosen near the previous face's; faces that cannot be
@@ -134,6 +157,24 @@ mod tests {
                 f.name
             );
             assert!(g.limits.contains(q), "{}: {q:?}", f.name);
+        }
+    }
+
+    #[test]
+    fn an_inspection_pose_turns_the_face_towards_the_scanner() {
+        let g = CellGeometry::default();
+        let scanner = Point3::from(g.scanner.position);
+        for f in [
+            face("side +x", [1.0, 0.0, 0.0], [0.06, 0.0, 0.03]),
+            face("chamfer +x+y", [1.0, 1.0, 0.0], [0.047, 0.047, 0.03]),
+            face("top chamfer -y", [0.0, -1.0, 1.0], [0.0, -0.041, 0.056]),
+        ] {
+            let q = inspection_pose(&g, &f, 0.0);
+            assert!(g.limits.contains(&q), "{}: {q:?}", f.name);
+            let pose = world_from_object(&g, &q);
+            let towards = (scanner - pose * f.centroid).normalize();
+            let n = pose.rotation * f.normal;
+            assert!(n.dot(&towards) > 0.97, "{}: normal {n:?} vs {towards:?}", f.name);
         }
     }
 

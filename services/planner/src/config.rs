@@ -1,0 +1,155 @@
+//! The planner's settings (`[planner]` of the cell config, or a file of its own).
+
+use serde::{Deserialize, Serialize};
+
+use crate::order::GaParams;
+use crate::transition::TransitionParams;
+
+/// The most breakpoints of a feed profile (the wire's `MAX_FEED_POINTS`).
+pub const MAX_FEED_POINTS: usize = 8;
+
+/// How the face order is chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OrderMethod {
+    /// Held–Karp up to `exact-max-faces` faces, the genetic algorithm above; both run when
+    /// both can, and the GA's gap to the optimum is reported.
+    Auto,
+    /// Always the genetic algorithm (the paper's method).
+    Genetic,
+}
+
+/// The contact phase of every sanding segment (CELL.md §5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
+pub struct ContactConfig {
+    /// Desired contact force f_d, N (negative: pressing into the belt).
+    pub force_n: f64,
+    /// Duration of the contact phase, s.
+    pub duration_s: f64,
+    /// Feed profile: (time from first contact in s, advance of x_d into the belt in m).
+    pub feed: Vec<(f64, f64)>,
+    /// Speed of the approach towards the belt (x), m/s.
+    pub approach_speed_m_s: f64,
+}
+
+impl Default for ContactConfig {
+    fn default() -> Self {
+        Self {
+            force_n: -25.0,
+            duration_s: 45.0,
+            feed: vec![(0.0, 0.0), (15.0, 0.5e-3), (30.0, 1.0e-3), (40.0, 1.2e-3)],
+            approach_speed_m_s: 0.01,
+        }
+    }
+}
+
+/// Everything the planner needs to know besides the cell geometry and the model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
+pub struct PlannerConfig {
+    /// Distance every moving body keeps from every fixed body in free motion, m.
+    pub margin_m: f64,
+    /// Distance the gripper keeps from the belt while the object is in contact, m.
+    pub contact_margin_m: f64,
+    /// Gap between the face and the belt where the approach starts, m.
+    pub standoff_m: f64,
+    /// Weights w of eq. 12 [1, 1, m/rad, m/rad]: rotations count as the arc they move a point
+    /// this far from the axis.
+    pub weights: [f64; 4],
+    /// Order method.
+    pub order: OrderMethod,
+    /// Held–Karp is used up to this many faces.
+    pub exact_max_faces: usize,
+    /// Genetic algorithm.
+    pub genetic: GaParams,
+    /// Transitions.
+    pub transition: TransitionParams,
+    /// Contact phase.
+    pub contact: ContactConfig,
+    /// Waypoint period, s.
+    pub period_s: f64,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        Self {
+            margin_m: 0.005,
+            contact_margin_m: 0.001,
+            standoff_m: 0.01,
+            weights: [1.0, 1.0, 0.15, 0.15],
+            order: OrderMethod::Auto,
+            exact_max_faces: crate::order::HELD_KARP_MAX_FACES,
+            genetic: GaParams::default(),
+            transition: TransitionParams::default(),
+            contact: ContactConfig::default(),
+            period_s: 1e-3,
+        }
+    }
+}
+
+/// A setting is out of range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("planner config: {key} = {value} is out of range: {expected}")]
+pub struct ConfigError {
+    /// The setting.
+    pub key: &'static str,
+    /// Its value.
+    pub value: String,
+    /// What is allowed.
+    pub expected: &'static str,
+}
+
+impl PlannerConfig {
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let positive = [
+            ("standoff-m", self.standoff_m),
+            ("period-s", self.period_s),
+            ("transition.max-step-m", self.transition.max_step_m),
+            ("transition.rrt-step-m", self.transition.rrt_step_m),
+            ("contact.duration-s", self.contact.duration_s),
+            ("contact.approach-speed-m-s", self.contact.approach_speed_m_s),
+        ];
+        for (key, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(ConfigError { key, value: value.to_string(), expected: "positive" });
+            }
+        }
+        for (key, value) in
+            [("margin-m", self.margin_m), ("contact-margin-m", self.contact_margin_m)]
+        {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(ConfigError {
+                    key,
+                    value: value.to_string(),
+                    expected: "not negative",
+                });
+            }
+        }
+        if self.weights.iter().any(|w| !(w.is_finite() && *w > 0.0)) {
+            return Err(ConfigError {
+                key: "weights",
+                value: format!("{:?}", self.weights),
+                expected: "four positive numbers",
+            });
+        }
+        let feed = &self.contact.feed;
+        let increasing = feed.windows(2).all(|p| p[1].0 > p[0].0);
+        if feed.len() > MAX_FEED_POINTS || !increasing || feed.iter().any(|p| p.0 < 0.0) {
+            return Err(ConfigError {
+                key: "contact.feed",
+                value: format!("{feed:?}"),
+                expected: "at most 8 (time, advance) points in increasing time from 0",
+            });
+        }
+        if self.genetic.population < 2 || self.genetic.generations == 0 {
+            return Err(ConfigError {
+                key: "genetic.population / generations",
+                value: format!("{} / {}", self.genetic.population, self.genetic.generations),
+                expected: "a population of at least 2 and at least one generation",
+            });
+        }
+        Ok(())
+    }
+}
