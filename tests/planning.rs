@@ -161,7 +161,7 @@ fn every_sample_of_the_watch_box_plan_is_free_when_rechecked_at_four_times_the_d
     let geometry = CellGeometry::default();
     let config = PlannerConfig::default();
     let start = geometry.scan_views(8)[0];
-    let plan = JobPlan::new(&geometry, &config, &object.vertices, faces(&object), &start).unwrap();
+    let plan = JobPlan::new(&config, &object.vertices, faces(&object), &start).unwrap();
     let report = plan.order();
     assert_eq!(report.order.len(), 13);
     println!(
@@ -209,14 +209,8 @@ fn a_transition_whose_straight_line_crosses_the_belt_housing_is_repaired() {
     let object = watch_box();
     let geometry = CellGeometry::default();
     let config = PlannerConfig::default();
-    let plan = JobPlan::new(
-        &geometry,
-        &config,
-        &object.vertices,
-        faces(&object),
-        &geometry.scan_views(8)[0],
-    )
-    .unwrap();
+    let plan = JobPlan::new(&config, &object.vertices, faces(&object), &geometry.scan_views(8)[0])
+        .unwrap();
     // From the standoff of the +x side to that of the +y side: turning a quarter at the belt
     // swings the box's corners into it.
     let names: Vec<&str> = plan.faces().iter().map(|f| f.target.name.as_str()).collect();
@@ -273,7 +267,6 @@ fn on_the_watch_box_the_ga_reaches_the_held_karp_optimum_for_95_of_100_seeds() {
     let object = watch_box();
     let geometry = CellGeometry::default();
     let plan = JobPlan::new(
-        &geometry,
         &PlannerConfig::default(),
         &object.vertices,
         faces(&object),
@@ -310,7 +303,6 @@ fn a_face_that_cannot_be_presented_is_named() {
         Point3::new(0.05, 0.0, 0.005),
     ));
     let error = JobPlan::new(
-        &geometry,
         &PlannerConfig::default(),
         &object.vertices,
         faces,

@@ -248,6 +248,10 @@ pub struct Receiver<T: Debug + ZeroCopySend + 'static> {
     listener: Listener<ipc::Service>,
 }
 
+/// How long a send waits for a subscriber whose buffer is full (on a topic without safe
+/// overflow) before it fails.
+pub const STUCK_SUBSCRIBER: Duration = Duration::from_secs(2);
+
 impl<T: Debug + Copy + ZeroCopySend + Stamped + 'static> Topic<T> {
     /// Opens a sender on this service.
     pub fn sender(&'static self, node: &CellNode) -> Result<Sender<T>, OpenError> {
@@ -381,6 +385,16 @@ where
             .initial_max_slice_len(self.qos.max_slice_len)
             .allocation_strategy(iceoryx2::prelude::AllocationStrategy::Static)
             .max_loaned_samples(1)
+            // Without safe overflow a full subscriber makes the send wait; one that has not
+            // taken a sample for this long is treated as stuck, so the send fails instead of
+            // hanging its publisher.
+            .set_backpressure_handler(|info: &iceoryx2::port::BackpressureInfo| {
+                if info.elapsed_time < STUCK_SUBSCRIBER {
+                    iceoryx2::port::BackpressureAction::Retry
+                } else {
+                    iceoryx2::port::BackpressureAction::DiscardDataAndFail
+                }
+            })
             .create()
             .map_err(|e| open_err(self.name, "publisher", e))?;
         let notifier = open_notifier(node, self.name, event_ports(&self.qos))?;

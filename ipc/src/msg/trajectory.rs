@@ -56,7 +56,8 @@ pub struct FeedPoint {
 pub struct ContactSetpoint {
     /// Desired contact force f_d along the face normal, N (negative: pressing into the belt).
     pub force_n: f64,
-    /// Desired position x_d along the sanding axis in the task coordinate at first contact, m.
+    /// Desired position x_d along the sanding axis (world +x, the robot's x joint) at first
+    /// contact: the x at which the face's centre meets the belt surface at rest, m.
     pub position_m: f64,
     /// Duration of the contact phase, s.
     pub duration_s: f64,

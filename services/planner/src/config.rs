@@ -1,5 +1,8 @@
 //! The planner's settings (`[planner]` of the cell config, or a file of its own).
 
+use std::path::{Path, PathBuf};
+
+use sandcell_cell::CellGeometry;
 use serde::{Deserialize, Serialize};
 
 use crate::order::GaParams;
@@ -48,6 +51,8 @@ impl Default for ContactConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
 pub struct PlannerConfig {
+    /// The cell's geometry, bodies included.
+    pub geometry: CellGeometry,
     /// Distance every moving body keeps from every fixed body in free motion, m.
     pub margin_m: f64,
     /// Distance the gripper keeps from the belt while the object is in contact, m.
@@ -74,6 +79,7 @@ pub struct PlannerConfig {
 impl Default for PlannerConfig {
     fn default() -> Self {
         Self {
+            geometry: CellGeometry::default(),
             margin_m: 0.005,
             contact_margin_m: 0.001,
             standoff_m: 0.01,
@@ -93,16 +99,54 @@ impl Default for PlannerConfig {
 #[error("planner config: {key} = {value} is out of range: {expected}")]
 pub struct ConfigError {
     /// The setting.
-    pub key: &'static str,
+    pub key: String,
     /// Its value.
     pub value: String,
     /// What is allowed.
     pub expected: &'static str,
 }
 
+/// A planner config file cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    /// It cannot be read.
+    #[error("cannot read the planner config {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// It is not a valid planner config.
+    #[error("the planner config {path} is invalid: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong, with the key.
+        message: String,
+    },
+}
+
 impl PlannerConfig {
+    /// Reads a TOML file; every key not given keeps its default.
+    pub fn load(path: &Path) -> Result<Self, LoadError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| LoadError::Read { path: path.to_owned(), source })?;
+        let config: Self = toml::from_str(&text)
+            .map_err(|e| LoadError::Invalid { path: path.to_owned(), message: e.to_string() })?;
+        config
+            .validate()
+            .map_err(|e| LoadError::Invalid { path: path.to_owned(), message: e.to_string() })?;
+        Ok(config)
+    }
+
     /// Checks every value.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.geometry.validate().map_err(|e| ConfigError {
+            key: format!("geometry.{}", e.key),
+            value: e.value,
+            expected: e.expected,
+        })?;
         let positive = [
             ("standoff-m", self.standoff_m),
             ("period-s", self.period_s),
@@ -113,7 +157,11 @@ impl PlannerConfig {
         ];
         for (key, value) in positive {
             if !(value.is_finite() && value > 0.0) {
-                return Err(ConfigError { key, value: value.to_string(), expected: "positive" });
+                return Err(ConfigError {
+                    key: key.to_owned(),
+                    value: value.to_string(),
+                    expected: "positive",
+                });
             }
         }
         for (key, value) in
@@ -121,7 +169,7 @@ impl PlannerConfig {
         {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(ConfigError {
-                    key,
+                    key: key.to_owned(),
                     value: value.to_string(),
                     expected: "not negative",
                 });
@@ -129,7 +177,7 @@ impl PlannerConfig {
         }
         if self.weights.iter().any(|w| !(w.is_finite() && *w > 0.0)) {
             return Err(ConfigError {
-                key: "weights",
+                key: "weights".to_owned(),
                 value: format!("{:?}", self.weights),
                 expected: "four positive numbers",
             });
@@ -138,18 +186,46 @@ impl PlannerConfig {
         let increasing = feed.windows(2).all(|p| p[1].0 > p[0].0);
         if feed.len() > MAX_FEED_POINTS || !increasing || feed.iter().any(|p| p.0 < 0.0) {
             return Err(ConfigError {
-                key: "contact.feed",
+                key: "contact.feed".to_owned(),
                 value: format!("{feed:?}"),
                 expected: "at most 8 (time, advance) points in increasing time from 0",
             });
         }
         if self.genetic.population < 2 || self.genetic.generations == 0 {
             return Err(ConfigError {
-                key: "genetic.population / generations",
+                key: "genetic.population / generations".to_owned(),
                 value: format!("{} / {}", self.genetic.population, self.genetic.generations),
                 expected: "a population of at least 2 and at least one generation",
             });
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_file_sets_what_it_names_and_keeps_the_defaults_of_the_rest() {
+        let config: PlannerConfig =
+            toml::from_str("margin-m = 0.01\n[contact]\nduration-s = 30.0\n").unwrap();
+        assert_eq!(config.margin_m, 0.01);
+        assert_eq!(config.contact.duration_s, 30.0);
+        assert_eq!(config.contact.force_n, -25.0);
+        assert!(config.validate().is_ok());
+        assert!(toml::from_str::<PlannerConfig>("margin = 0.01").is_err(), "unknown keys fail");
+    }
+
+    #[test]
+    fn out_of_range_values_are_named() {
+        let config = PlannerConfig {
+            contact: ContactConfig { feed: vec![(10.0, 0.0), (5.0, 0.001)], ..Default::default() },
+            ..Default::default()
+        };
+        assert_eq!(config.validate().unwrap_err().key, "contact.feed");
+        let mut config = PlannerConfig::default();
+        config.geometry.limits.min[0] = 2.0;
+        assert_eq!(config.validate().unwrap_err().key, "geometry.limits.min[0]");
     }
 }

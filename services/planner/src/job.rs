@@ -144,13 +144,13 @@ pub struct JobPlan {
 impl JobPlan {
     /// Plans the job on an object with these faces (and convex hull points, O) from `start`.
     pub fn new(
-        geometry: &CellGeometry,
         config: &PlannerConfig,
         hull: &[Point3<f64>],
         faces: Vec<JobFace>,
         start: &Joints,
     ) -> Result<Self, PlanError> {
         config.validate()?;
+        let geometry = &config.geometry;
         if faces.is_empty() {
             return Err(PlanError::NoFaces);
         }

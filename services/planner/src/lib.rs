@@ -1,6 +1,6 @@
 //! # sandcell-planner: what to sand in which order, and how to move there
 //!
-//! The plain core of the planner (CELL.md §1 step 3, §5), without IPC:
+//! The planner (CELL.md §1 step 3, §5): a library without IPC, and the process around it:
 //!
 //! - [`order`]: the face order over a cost matrix (paper eq. 12 evaluated on the planned
 //!   transitions): the paper's genetic algorithm, exact Held–Karp dynamic programming for up to
@@ -13,7 +13,8 @@
 //!   repair, RRT-Connect with shortcuts;
 //! - [`trajectory`]: time scaling of a transition's legs into 1 kHz samples;
 //! - [`job`]: the plan of a whole job: poses, order, segments;
-//! - [`config`]: the planner's settings.
+//! - [`config`]: the planner's settings;
+//! - [`service`]: the planner process (`sandcell service planner`).
 
 pub mod collision;
 pub mod config;
@@ -22,5 +23,6 @@ pub mod lspb;
 pub mod order;
 pub mod path;
 pub mod poses;
+pub mod service;
 pub mod trajectory;
 pub mod transition;

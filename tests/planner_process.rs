@@ -1,0 +1,154 @@
+//! The planner as a process: an object model in, the face order and trajectory segments out;
+//! bad requests and unplannable models refused with the reason.
+
+mod common;
+
+use std::path::Path;
+use std::time::Duration;
+
+use common::spawn;
+use sandcell_ipc::msg::{
+    Face, ObjectModel, PlannerOp, PlannerReply, PlannerRequest, ReplyCode, SegmentKind,
+};
+use sandcell_ipc::runtime::create_node;
+use sandcell_ipc::services::{OBJECT_MODEL, PLANNER_COMMAND, TRAJECTORY};
+use sandcell_ipc::testing::TestDomain;
+use sandcell_sim::object::Object;
+
+/// The watch box as the modeler would describe it.
+fn watch_box_model(model_id: u64) -> ObjectModel {
+    let object =
+        Object::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("objects/watch_box.toml"))
+            .unwrap();
+    let mut model =
+        ObjectModel { model_id, face_count: object.faces.len() as u32, ..Default::default() };
+    for (i, face) in object.faces.iter().enumerate() {
+        let mut wire = Face {
+            normal: face.normal.into(),
+            offset_m: face.offset,
+            centroid: face.centroid.coords.into(),
+            area_m2: face.area_m2,
+            vertex_count: face.polygon.len() as u32,
+            face_id: i as u32,
+            sandable: u32::from(face.sandable),
+            ..Face::default()
+        };
+        for (slot, v) in wire.vertices.iter_mut().zip(&face.polygon) {
+            *slot = v.coords.into();
+        }
+        model.faces[i] = wire;
+    }
+    model
+}
+
+#[test]
+fn the_planner_process_orders_the_faces_and_publishes_the_segments_of_one() {
+    let domain = TestDomain::new("planner");
+    let mut planner = spawn(&domain, "planner", &["service", "planner"]);
+    {
+        let node = create_node("test-supervisor", domain.domain()).unwrap();
+        let mut models = OBJECT_MODEL.sender(&node).unwrap();
+        let trajectories = TRAJECTORY.receiver(&node, 16).unwrap();
+        let client = PLANNER_COMMAND.client(&node).unwrap();
+        let call = |request_id: u64, op: PlannerOp, model_id: u64, face_id: i32, q: [f64; 4]| {
+            let request =
+                PlannerRequest { request_id, model_id, q_start: q, op: op.code(), face_id };
+            client.call(request, Duration::from_secs(120)).expect("planner reply")
+        };
+        let start = sandcell_cell::CellGeometry::default().scan_views(8)[0];
+
+        // Before any plan: refused, and the reason says what to do.
+        let reply = call(1, PlannerOp::Segments, 0, 0, start);
+        assert_eq!(reply.status.code(), Some(ReplyCode::OutOfOrder), "{:?}", reply.status);
+        assert!(reply.status.message.as_str().contains("send plan"), "{:?}", reply.status);
+        let reply = call(2, PlannerOp::Plan, 5, -1, start);
+        assert_eq!(reply.status.code(), Some(ReplyCode::OutOfOrder), "{:?}", reply.status);
+        assert!(reply.status.message.as_str().contains("model 5"), "{:?}", reply.status);
+
+        models.send(watch_box_model(5)).unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        let plan: PlannerReply = call(3, PlannerOp::Plan, 5, -1, start);
+        assert!(plan.status.is_ok(), "{:?}", plan.status);
+        assert_eq!(plan.face_count, 13);
+        let mut order = plan.order[..13].to_vec();
+        order.sort_unstable();
+        order.dedup();
+        assert_eq!(order.len(), 13, "every sandable face once: {:?}", &plan.order[..13]);
+        assert!(plan.order_cost > 0.0 && plan.plan_id > 0);
+
+        // The first face: to its inspection pose, then its four sanding segments.
+        let first = plan.order[0];
+        let to_station = call(4, PlannerOp::ToScanStation, 5, first as i32, start);
+        assert!(to_station.status.is_ok(), "{:?}", to_station.status);
+        assert_eq!(to_station.segment_count, 1);
+        let sample = trajectories.receive().unwrap().expect("the segment precedes the reply");
+        assert_eq!(sample.user_header().segment_id, to_station.first_segment_id);
+        let inspect = sample.payload().last().unwrap().q;
+        assert_eq!(sample.payload()[0].q, start);
+        drop(sample);
+
+        let reply = call(5, PlannerOp::Segments, 5, first as i32, inspect);
+        assert!(reply.status.is_ok(), "{:?}", reply.status);
+        assert_eq!(reply.segment_count, 4);
+        let mut kinds = Vec::new();
+        let mut last_q = inspect;
+        for k in 0..4 {
+            let sample = trajectories.receive().unwrap().expect("four segments");
+            let header = *sample.user_header();
+            assert_eq!(header.segment_id, reply.first_segment_id + k);
+            assert_eq!(header.plan_id, plan.plan_id);
+            assert_eq!(header.target_face, first as i32);
+            let waypoints = sample.payload();
+            assert_eq!(waypoints[0].q, last_q, "segment {k} starts where the last ended");
+            last_q = waypoints.last().unwrap().q;
+            if header.kind() == Some(SegmentKind::Sand) {
+                assert_eq!(header.contact.force_n, -25.0);
+                assert_eq!(header.contact.feed_count, 4);
+                assert_eq!(header.contact.position_m, waypoints[0].q[0]);
+                assert!(header.duration_s > 10.0);
+            } else {
+                assert!((header.duration_s - waypoints.last().unwrap().t_s).abs() < 1e-12);
+            }
+            kinds.push(header.kind().unwrap());
+        }
+        assert_eq!(
+            kinds,
+            [
+                SegmentKind::Transition,
+                SegmentKind::Approach,
+                SegmentKind::Sand,
+                SegmentKind::Retract
+            ]
+        );
+
+        // Bad requests: a face not in the plan, a face id missing.
+        let reply = call(6, PlannerOp::Segments, 5, 99, inspect);
+        assert_eq!(reply.status.code(), Some(ReplyCode::InvalidRequest), "{:?}", reply.status);
+        assert!(reply.status.message.as_str().contains("face 99"), "{:?}", reply.status);
+        let reply = call(7, PlannerOp::Segments, 5, -1, inspect);
+        assert_eq!(reply.status.code(), Some(ReplyCode::InvalidRequest), "{:?}", reply.status);
+
+        // A model with a sandable face pointing down cannot be planned; the face is named and
+        // the plan in force stays.
+        let mut bad = watch_box_model(6);
+        let bottom = bad.faces[..bad.face_count as usize]
+            .iter()
+            .position(|f| f.normal[2] < -0.9)
+            .expect("the box has a bottom");
+        bad.faces[bottom].sandable = 1;
+        models.send(bad).unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        let reply = call(8, PlannerOp::Plan, 6, -1, start);
+        assert_eq!(reply.status.code(), Some(ReplyCode::Failed), "{:?}", reply.status);
+        assert!(
+            reply.status.message.as_str().contains(&format!("face {bottom} ")),
+            "{:?}",
+            reply.status
+        );
+        assert_eq!(reply.plan_id, plan.plan_id, "the previous plan is kept");
+    }
+    // SAFETY: plain syscall on the child this test started.
+    assert_eq!(unsafe { libc::kill(planner.pid() as libc::pid_t, libc::SIGTERM) }, 0);
+    planner.wait_success(Duration::from_secs(10));
+    assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
+}
