@@ -164,13 +164,8 @@ fn every_sample_of_the_watch_box_plan_is_free_when_rechecked_at_four_times_the_d
     let plan = JobPlan::new(&config, &object.vertices, faces(&object), &start).unwrap();
     let report = plan.order();
     assert_eq!(report.order.len(), 13);
-    println!(
-        "order {:?}: cost {:.6}, GA {:.6}, gap {:.3} %",
-        report.order,
-        report.cost,
-        report.genetic_cost,
-        100.0 * report.genetic_gap().unwrap()
-    );
+    println!("order {:?}: cost {:.6}", report.order, report.cost);
+    assert_eq!(report.optimum_cost, Some(report.cost), "13 faces: Held–Karp, exact");
     let checker = Checker::new(&geometry, &object);
     let reach = plan.collision_model().reach_m();
     let step = config.transition.max_step_m / 4.0;

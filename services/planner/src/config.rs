@@ -15,10 +15,11 @@ pub const MAX_FEED_POINTS: usize = 8;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum OrderMethod {
-    /// Held–Karp up to `exact-max-faces` faces, the genetic algorithm above; both run when
-    /// both can, and the GA's gap to the optimum is reported.
+    /// Held–Karp alone up to `exact-default-max-faces` (where it is faster than the GA), the
+    /// genetic algorithm above, checked by Held–Karp up to `exact-max-faces`.
     Auto,
-    /// Always the genetic algorithm (the paper's method).
+    /// Always the genetic algorithm (the paper's method), checked by Held–Karp up to
+    /// `exact-max-faces` so that its gap to the optimum is reported.
     Genetic,
 }
 
@@ -64,8 +65,11 @@ pub struct PlannerConfig {
     pub weights: [f64; 4],
     /// Order method.
     pub order: OrderMethod,
-    /// Held–Karp is used up to this many faces.
+    /// Held–Karp checks the GA up to this many faces (at most 16).
     pub exact_max_faces: usize,
+    /// `auto` uses Held–Karp alone up to this many faces: below 15 it is faster than the GA
+    /// (docs/benchmarks.md).
+    pub exact_default_max_faces: usize,
     /// Genetic algorithm.
     pub genetic: GaParams,
     /// Transitions.
@@ -86,6 +90,7 @@ impl Default for PlannerConfig {
             weights: [1.0, 1.0, 0.15, 0.15],
             order: OrderMethod::Auto,
             exact_max_faces: crate::order::HELD_KARP_MAX_FACES,
+            exact_default_max_faces: 14,
             genetic: GaParams::default(),
             transition: TransitionParams::default(),
             contact: ContactConfig::default(),
@@ -189,6 +194,15 @@ impl PlannerConfig {
                 key: "contact.feed".to_owned(),
                 value: format!("{feed:?}"),
                 expected: "at most 8 (time, advance) points in increasing time from 0",
+            });
+        }
+        if self.exact_max_faces > crate::order::HELD_KARP_MAX_FACES
+            || self.exact_default_max_faces > self.exact_max_faces
+        {
+            return Err(ConfigError {
+                key: "exact-max-faces / exact-default-max-faces".to_owned(),
+                value: format!("{} / {}", self.exact_max_faces, self.exact_default_max_faces),
+                expected: "exact-default-max-faces ≤ exact-max-faces ≤ 16",
             });
         }
         if self.genetic.population < 2 || self.genetic.generations == 0 {

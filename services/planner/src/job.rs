@@ -73,16 +73,17 @@ pub struct OrderReport {
     pub order: Vec<usize>,
     /// Its cost (eq. 12 over the job's planned motion).
     pub cost: f64,
-    /// The genetic algorithm's cost.
-    pub genetic_cost: f64,
+    /// The genetic algorithm's cost, when it ran.
+    pub genetic_cost: Option<f64>,
     /// The exact optimum, when Held–Karp ran.
     pub optimum_cost: Option<f64>,
 }
 
 impl OrderReport {
-    /// The GA's relative gap to the optimum, when known.
+    /// The GA's relative gap to the optimum, when both ran.
     pub fn genetic_gap(&self) -> Option<f64> {
-        self.optimum_cost.map(|o| if o > 0.0 { self.genetic_cost / o - 1.0 } else { 0.0 })
+        let (g, o) = (self.genetic_cost?, self.optimum_cost?);
+        Some(if o > 0.0 { g / o - 1.0 } else { 0.0 })
     }
 }
 
@@ -165,23 +166,32 @@ impl JobPlan {
             order: OrderReport {
                 order: Vec::new(),
                 cost: 0.0,
-                genetic_cost: 0.0,
+                genetic_cost: None,
                 optimum_cost: None,
             },
         };
         let cost = plan.build_cost_matrix(start)?;
-        let ga = genetic(&cost, &config.genetic)?;
         let n = plan.faces.len();
-        let exact = match config.order {
-            OrderMethod::Auto if n <= config.exact_max_faces => Some(held_karp(&cost)?),
-            _ => None,
+        // Held–Karp alone where it is cheaper than the GA; otherwise the GA, checked against
+        // Held–Karp as long as that is tractable.
+        let exact_only = config.order == OrderMethod::Auto && n <= config.exact_default_max_faces;
+        let exact = if n <= config.exact_max_faces { Some(held_karp(&cost)?) } else { None };
+        let ga = match &exact {
+            Some(_) if exact_only => None,
+            _ => Some(genetic(&cost, &config.genetic)?),
         };
-        let best: &Tour = exact.as_ref().filter(|e| e.cost <= ga.cost).unwrap_or(&ga);
+        let best: Tour = match (&exact, &ga) {
+            (Some(e), Some(g)) if g.cost < e.cost => g.clone(),
+            (Some(e), _) => e.clone(),
+            (None, Some(g)) => g.clone(),
+            // The GA runs whenever Held–Karp does not.
+            (None, None) => genetic(&cost, &config.genetic)?,
+        };
         plan.cost = cost;
         plan.order = OrderReport {
             order: best.order.iter().map(|node| node - 1).collect(),
             cost: best.cost,
-            genetic_cost: ga.cost,
+            genetic_cost: ga.map(|g| g.cost),
             optimum_cost: exact.map(|e| e.cost),
         };
         Ok(plan)

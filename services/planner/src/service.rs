@@ -206,6 +206,7 @@ fn plan(
         faces = report.order.len(),
         cost = report.cost,
         ga_cost = report.genetic_cost,
+        optimum = report.optimum_cost,
         ga_gap_percent = report.genetic_gap().map(|g| g * 100.0),
         ms = started.elapsed().as_secs_f64() * 1e3,
         "job planned"
