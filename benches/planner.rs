@@ -70,7 +70,7 @@ fn main() {
     let (plan_ms, plan) = timed(runs, || {
         JobPlan::new(&config, &object.vertices, faces.clone(), &start).expect("watch box plan")
     });
-    println!("| poses, 195 planned transitions, cost matrix, GA + Held–Karp | {plan_ms:.1} |");
+    println!("| poses, 195 planned transitions, cost matrix, order (Held–Karp) | {plan_ms:.1} |");
     let (segments_ms, waypoints) = timed(runs, || {
         let mut q = start;
         let mut waypoints = 0;
