@@ -27,24 +27,6 @@ pub fn path_cost(path: &[Joints], w: &Joints) -> f64 {
     path.windows(2).map(|p| (0..4).map(|j| (w[j] * (p[1][j] - p[0][j])).powi(2)).sum::<f64>()).sum()
 }
 
-/// The cost matrix of the face order: node 0 is `start`, node i the pose of face i − 1; every
-/// transition a straight line sampled as [`straight_line`].
-pub fn cost_matrix(
-    start: &Joints,
-    poses: &[Joints],
-    w: &Joints,
-    reach_m: f64,
-    max_step_m: f64,
-) -> Vec<Vec<f64>> {
-    let nodes: Vec<&Joints> = std::iter::once(start).chain(poses).collect();
-    nodes
-        .iter()
-        .map(|a| {
-            nodes.iter().map(|b| path_cost(&straight_line(a, b, reach_m, max_step_m), w)).collect()
-        })
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -101,28 +101,6 @@ pub fn inspection_pose(geometry: &CellGeometry, face: &FaceTarget, near_theta2: 
     [base[0], base[1], theta1, theta2]
 }
 
-/// Sanding poses for every face, each θ2 chosen near the previous face's; faces that cannot be
-/// presented are listed by name in the error.
-pub fn sanding_poses(
-    geometry: &CellGeometry,
-    faces: &[FaceTarget],
-    standoff_m: f64,
-) -> Result<Vec<Joints>, Vec<Unreachable>> {
-    let mut poses = Vec::with_capacity(faces.len());
-    let mut errors = Vec::new();
-    let mut near = 0.0;
-    for face in faces {
-        match sanding_pose(geometry, face, standoff_m, near) {
-            Ok(q) => {
-                near = q[3];
-                poses.push(q);
-            }
-            Err(e) => errors.push(e),
-        }
-    }
-    if errors.is_empty() { Ok(poses) } else { Err(errors) }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -145,8 +123,10 @@ mod tests {
             face("chamfer +x+y", [1.0, 1.0, 0.0], [0.047, 0.047, 0.03]),
             face("top chamfer -x", [-1.0, 0.0, 1.0], [-0.056, 0.0, 0.056]),
         ];
-        let poses = sanding_poses(&g, &faces, 0.0).unwrap();
-        for (f, q) in faces.iter().zip(&poses) {
+        let mut near = 0.0;
+        for f in &faces {
+            let q = &sanding_pose(&g, f, 0.0, near).unwrap();
+            near = q[3];
             let pose = world_from_object(&g, q);
             let n = pose.rotation * f.normal;
             assert!((n - Vector3::x()).norm() < 1e-9, "{}: normal {n:?}", f.name);
@@ -185,10 +165,10 @@ mod tests {
             face("top", [0.0, 0.0, 1.0], [0.0, 0.0, 0.06]),
             face("underside", [1.0, 0.0, -1.0], [0.05, 0.0, 0.005]),
         ];
-        let errors = sanding_poses(&g, &faces, 0.0).unwrap_err();
-        assert_eq!(errors.len(), 1);
-        assert_eq!(errors[0].face, "underside");
-        assert_eq!(errors[0].joint, "θ1");
-        assert!(errors[0].to_string().contains("\"underside\""));
+        assert!(sanding_pose(&g, &faces[0], 0.0, 0.0).is_ok());
+        let error = sanding_pose(&g, &faces[1], 0.0, 0.0).unwrap_err();
+        assert_eq!(error.face, "underside");
+        assert_eq!(error.joint, "θ1");
+        assert!(error.to_string().contains("\"underside\""));
     }
 }
