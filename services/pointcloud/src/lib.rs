@@ -18,6 +18,7 @@
 
 mod cloud;
 pub mod filter;
+mod grid;
 pub mod icp;
 pub mod normals;
 pub mod pcd;

@@ -11,16 +11,56 @@
 //! sums but not in N, and so they are kept. Squared neighbour distances are computed in `f32`
 //! in the order PCL's FLANN search adds them, the per-point mean in `f64` then stored as `f32`,
 //! the statistics in `f64`, as PCL does, so borderline points fall on the same side.
+//!
+//! The neighbours come from a voxel grid where it can prove them exact (most points of a
+//! scan, [`crate::grid`]) and from a k-d tree (kiddo) for the rest.
 
 use std::num::NonZero;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
 use crate::Cloud;
+use crate::grid::{Cell, Grid};
 
-/// Factor on the previous point's squared (k + 1)-th neighbour distance for the next point's
-/// radius query (1.15² would be the radius; measured fastest on the table scene).
-const RADIUS_SLACK: f32 = 1.15;
+/// The grid cell for k-nearest queries of `wanted` neighbours: about the median distance of the
+/// `wanted`-th neighbour over an even sample of the points.
+fn cell_size(tree: &ImmutableKdTree<f32, 3>, points: &[[f32; 3]], wanted: NonZero<usize>) -> f64 {
+    let stride = (points.len() / CELL_SAMPLE).max(1);
+    let mut radii: Vec<f64> = points
+        .iter()
+        .step_by(stride)
+        .filter_map(|p| {
+            let found = tree.query(p).nearest_n::<SquaredEuclidean<f32>>(wanted).execute();
+            found.last().map(|n| f64::from(n.distance).sqrt())
+        })
+        .collect();
+    if radii.is_empty() {
+        return 0.0;
+    }
+    let middle = radii.len() / 2;
+    radii.select_nth_unstable_by(middle, f64::total_cmp);
+    radii[middle] * CELL_OVER_MEDIAN
+}
+
+/// Factor on the previous query's squared (k + 1)-th distance below which a candidate goes to
+/// the selection.
+const LIMIT_SLACK: f32 = 1.3;
+
+/// Grid cell size over the median (k + 1)-th neighbour distance of a sample of the points.
+const CELL_OVER_MEDIAN: f64 = 1.6;
+
+/// Grid levels finer than that cell (for denser regions).
+const FINER_LEVELS: u32 = 4;
+
+/// Grid levels in all: cells from 1/16 to 8 times that cell.
+const LEVELS: u32 = 7;
+
+/// A region is searched at the coarsest level whose 27 cells hold at most this many candidates
+/// per neighbour wanted.
+const MAX_CANDIDATES_PER_K: usize = 12;
+
+/// Points sampled for the cell size.
+const CELL_SAMPLE: usize = 2000;
 
 /// Parameters of the filter.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -68,69 +108,111 @@ pub fn mean_neighbour_distances(cloud: &Cloud, k: usize) -> Result<(Vec<f32>, us
     let tree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(&points)
         .map_err(|_| SorError::TooFewPoints { k: k.get(), finite: finite.len() })?;
     let wanted = NonZero::new(k.get() + 1).unwrap_or(k);
-    let mut distances = vec![0.0f32; cloud.len()];
+    let fine = cell_size(&tree, &points, wanted) / f64::from(1u32 << FINER_LEVELS);
+    let grid = Grid::new(&points, fine, LEVELS);
+    let search = Search { tree: &tree, points: &points, grid: grid.as_ref(), wanted, k };
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 16);
-    let chunk = finite.len().div_ceil(threads);
-    let parts: Vec<Vec<f32>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = finite
-            .chunks(chunk)
-            .map(|indices| {
-                let (tree, points) = (&tree, &points);
-                scope.spawn(move || {
-                    let mut neighbours = Vec::with_capacity(4 * wanted.get());
-                    let mut ranked: Vec<f32> = Vec::with_capacity(4 * wanted.get());
-                    // Squared radius expected to hold k + 1 neighbours: the previous point's
-                    // (k + 1)-th distance, a little enlarged. Neighbouring points of a scan have
-                    // similar neighbourhoods, and a radius query is about twice as fast as a
-                    // k-nearest query; when it finds too few, the k-nearest query answers.
-                    let mut radius2 = f32::INFINITY;
-                    indices
-                        .iter()
-                        .map(|&i| {
-                            let query = cloud.points[i];
-                            neighbours.clear();
-                            if radius2.is_finite() {
-                                let found = tree
-                                    .query(&query)
-                                    .within::<SquaredEuclidean<f32>>(radius2)
-                                    .unsorted()
-                                    .execute();
-                                neighbours.extend(found.iter().map(|n| n.item as usize));
-                            }
-                            if neighbours.len() < wanted.get() {
-                                neighbours.clear();
-                                let found = tree
-                                    .query(&query)
-                                    .nearest_n::<SquaredEuclidean<f32>>(wanted)
-                                    .execute();
-                                neighbours.extend(found.iter().map(|n| n.item as usize));
-                            }
-                            // The k + 1 nearest, sorted by PCL's own distance arithmetic.
-                            ranked.clear();
-                            ranked.extend(
-                                neighbours
-                                    .iter()
-                                    .map(|&n| squared_distance_f32(&query, &points[n])),
-                            );
-                            let last = wanted.get() - 1;
-                            ranked.select_nth_unstable_by(last, f32::total_cmp);
-                            ranked.truncate(wanted.get());
-                            ranked.sort_unstable_by(f32::total_cmp);
-                            radius2 = ranked[last] * RADIUS_SLACK;
-                            let sum: f64 =
-                                ranked.iter().skip(1).map(|&d| f64::from(d).sqrt()).sum();
-                            (sum / k.get() as f64) as f32
-                        })
-                        .collect::<Vec<f32>>()
-                })
-            })
-            .collect();
+    // Work in cell order (neighbouring queries share their candidates), split evenly by points.
+    let cells: Vec<Cell> = match &grid {
+        Some(grid) => grid.top_cells(),
+        None => vec![Cell { level: 0, coords: [0; 3], start: 0, end: points.len() }],
+    };
+    let mut parts: Vec<&[Cell]> = Vec::with_capacity(threads);
+    let per_thread = points.len().div_ceil(threads);
+    let (mut from, mut count) = (0, 0);
+    for (i, cell) in cells.iter().enumerate() {
+        count += cell.end - cell.start;
+        if count >= per_thread || i + 1 == cells.len() {
+            parts.push(&cells[from..=i]);
+            (from, count) = (i + 1, 0);
+        }
+    }
+    let results: Vec<Vec<(u32, f32)>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = parts.iter().map(|part| scope.spawn(|| search.cells(part))).collect();
         handles.into_iter().map(|h| h.join().unwrap_or_default()).collect()
     });
-    for (&i, d) in finite.iter().zip(parts.into_iter().flatten()) {
-        distances[i] = d;
+    let mut distances = vec![0.0f32; cloud.len()];
+    for (i, d) in results.into_iter().flatten() {
+        distances[finite[i as usize]] = d;
     }
     Ok((distances, finite.len()))
+}
+
+/// What the neighbour search of one filter run shares between its threads.
+struct Search<'a> {
+    tree: &'a ImmutableKdTree<f32, 3>,
+    points: &'a [[f32; 3]],
+    grid: Option<&'a Grid>,
+    wanted: NonZero<usize>,
+    k: NonZero<usize>,
+}
+
+impl Search<'_> {
+    /// The mean neighbour distance of every point of `cells` (with its index in `points`).
+    fn cells(&self, cells: &[Cell]) -> Vec<(u32, f32)> {
+        let wanted = self.wanted.get();
+        let mut out = Vec::with_capacity(cells.iter().map(|c| c.end - c.start).sum());
+        let mut ranked = Vec::with_capacity(8 * wanted);
+        let Some(grid) = self.grid else {
+            for (i, query) in self.points.iter().enumerate() {
+                self.by_tree(query, &mut ranked);
+                out.push((i as u32, self.mean(&ranked)));
+            }
+            return out;
+        };
+        grid.visit(cells, MAX_CANDIDATES_PER_K * wanted, |cell, candidates| {
+            // Only candidates within the previous query's (k + 1)-th distance, a little
+            // enlarged, go to the selection; when too few do, all of them go.
+            let mut limit = f32::INFINITY;
+            for at in cell.start..cell.end {
+                let query = grid.points()[at];
+                ranked.clear();
+                if limit.is_finite() {
+                    ranked.extend(
+                        candidates
+                            .iter()
+                            .map(|p| squared_distance_f32(&query, p))
+                            .filter(|&d| d <= limit),
+                    );
+                }
+                if ranked.len() < wanted {
+                    ranked.clear();
+                    ranked.extend(candidates.iter().map(|p| squared_distance_f32(&query, p)));
+                }
+                let proven = ranked.len() >= wanted && {
+                    ranked.select_nth_unstable_by(wanted - 1, f32::total_cmp);
+                    let reach = grid.guaranteed(&query, cell);
+                    reach > 0.0 && f64::from(ranked[wanted - 1]) <= reach * reach
+                };
+                if proven {
+                    ranked.truncate(wanted);
+                    ranked.sort_unstable_by(f32::total_cmp);
+                } else {
+                    self.by_tree(&query, &mut ranked);
+                }
+                limit = ranked[wanted - 1] * LIMIT_SLACK;
+                out.push((grid.original()[at], self.mean(&ranked)));
+            }
+        });
+        out
+    }
+
+    /// The k + 1 nearest squared distances by the tree, ranked by PCL's arithmetic.
+    fn by_tree(&self, query: &[f32; 3], ranked: &mut Vec<f32>) {
+        let found =
+            self.tree.query(query).nearest_n::<SquaredEuclidean<f32>>(self.wanted).execute();
+        ranked.clear();
+        ranked.extend(
+            found.iter().map(|n| squared_distance_f32(query, &self.points[n.item as usize])),
+        );
+        ranked.sort_unstable_by(f32::total_cmp);
+    }
+
+    /// The mean of the distances after the first (the point itself), as PCL sums them.
+    fn mean(&self, ranked: &[f32]) -> f32 {
+        let sum: f64 = ranked.iter().skip(1).map(|&d| f64::from(d).sqrt()).sum();
+        (sum / self.k.get() as f64) as f32
+    }
 }
 
 /// Squared distance in `f32`, summed x, y, z in order as FLANN's L2 does.
