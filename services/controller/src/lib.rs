@@ -8,8 +8,10 @@
 //! - [`kinematics`]: the task space `h(q)`, its Jacobian and damped pseudo-inverse, and the
 //!   joint forces of a measured wrench;
 //! - [`rbf`]: the network θ(q, q̇, q̇_r, q̈_r) and its update law;
-//! - [`law`]: one tick of the control law.
+//! - [`law`]: one tick of the control law;
+//! - [`executor`]: segments, phases and safe stops around the law, one tick at a time.
 
+pub mod executor;
 pub mod kinematics;
 pub mod law;
 pub mod rbf;
