@@ -43,7 +43,7 @@ enum Command {
 }
 
 /// The services this binary runs, by name.
-const SERVICES: &[&str] = &["sim", "modeler", "planner", "inspector"];
+const SERVICES: &[&str] = &["sim", "modeler", "planner", "controller", "inspector"];
 
 /// Parses a service's own arguments as clap would for `sandcell service NAME ARGS…`.
 fn service_args<T: clap::Args>(name: &str, args: Vec<String>) -> anyhow::Result<T> {
@@ -62,6 +62,7 @@ fn service(name: &str, args: Vec<String>) -> anyhow::Result<()> {
         "sim" => sandcell_sim::run(service_args(name, args)?),
         "modeler" => sandcell_modeler::service::run(service_args(name, args)?),
         "planner" => sandcell_planner::service::run(service_args(name, args)?),
+        "controller" => sandcell_controller::service::run(service_args(name, args)?),
         "inspector" => sandcell_inspector::service::run(service_args(name, args)?),
         _ => anyhow::bail!("unknown service {name:?}: this build runs {}", SERVICES.join(", ")),
     }

@@ -3,43 +3,13 @@
 
 mod common;
 
-use std::path::Path;
 use std::time::Duration;
 
-use common::spawn;
-use sandcell_ipc::msg::{
-    Face, ObjectModel, PlannerOp, PlannerReply, PlannerRequest, ReplyCode, SegmentKind,
-};
+use common::{spawn, watch_box_model};
+use sandcell_ipc::msg::{PlannerOp, PlannerReply, PlannerRequest, ReplyCode, SegmentKind};
 use sandcell_ipc::runtime::create_node;
 use sandcell_ipc::services::{OBJECT_MODEL, PLANNER_COMMAND, TRAJECTORY};
 use sandcell_ipc::testing::TestDomain;
-use sandcell_sim::object::Object;
-
-/// The watch box as the modeler would describe it.
-fn watch_box_model(model_id: u64) -> ObjectModel {
-    let object =
-        Object::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("objects/watch_box.toml"))
-            .unwrap();
-    let mut model =
-        ObjectModel { model_id, face_count: object.faces.len() as u32, ..Default::default() };
-    for (i, face) in object.faces.iter().enumerate() {
-        let mut wire = Face {
-            normal: face.normal.into(),
-            offset_m: face.offset,
-            centroid: face.centroid.coords.into(),
-            area_m2: face.area_m2,
-            vertex_count: face.polygon.len() as u32,
-            face_id: i as u32,
-            sandable: u32::from(face.sandable),
-            ..Face::default()
-        };
-        for (slot, v) in wire.vertices.iter_mut().zip(&face.polygon) {
-            *slot = v.coords.into();
-        }
-        model.faces[i] = wire;
-    }
-    model
-}
 
 #[test]
 fn the_planner_process_orders_the_faces_and_publishes_the_segments_of_one() {

@@ -130,3 +130,33 @@ pub fn scan_set(object_file: &str) -> (sandcell_sim::world::World, Vec<sandcell_
     }
     (world, views)
 }
+
+/// The watch box as the modeler would describe it.
+pub fn watch_box_model(model_id: u64) -> sandcell_ipc::msg::ObjectModel {
+    let object = sandcell_sim::object::Object::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("objects/watch_box.toml"),
+    )
+    .unwrap();
+    let mut model = sandcell_ipc::msg::ObjectModel {
+        model_id,
+        face_count: object.faces.len() as u32,
+        ..Default::default()
+    };
+    for (i, face) in object.faces.iter().enumerate() {
+        let mut wire = sandcell_ipc::msg::Face {
+            normal: face.normal.into(),
+            offset_m: face.offset,
+            centroid: face.centroid.coords.into(),
+            area_m2: face.area_m2,
+            vertex_count: face.polygon.len() as u32,
+            face_id: i as u32,
+            sandable: u32::from(face.sandable),
+            ..sandcell_ipc::msg::Face::default()
+        };
+        for (slot, v) in wire.vertices.iter_mut().zip(&face.polygon) {
+            *slot = v.coords.into();
+        }
+        model.faces[i] = wire;
+    }
+    model
+}

@@ -9,9 +9,11 @@
 //!   joint forces of a measured wrench;
 //! - [`rbf`]: the network θ(q, q̇, q̇_r, q̈_r) and its update law;
 //! - [`law`]: one tick of the control law;
-//! - [`executor`]: segments, phases and safe stops around the law, one tick at a time.
+//! - [`executor`]: segments, phases and safe stops around the law, one tick at a time;
+//! - [`service`]: the 1 kHz process (`sandcell service controller`).
 
 pub mod executor;
 pub mod kinematics;
 pub mod law;
 pub mod rbf;
+pub mod service;

@@ -16,6 +16,9 @@ use sandcell_cell::Joints;
 use crate::collision::{Collision, CollisionModel, Phase};
 use crate::path::straight_line;
 
+/// How far outside its limits a measured start pose may be [m, m, rad, rad].
+const START_TOLERANCE: Joints = [1e-4, 1e-4, 1e-3, 1e-3];
+
 /// How a transition was found.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Method {
@@ -170,6 +173,17 @@ impl<'a> Planner<'a> {
     /// A collision-free transition from `q0` to `q1` (free motion).
     pub fn plan(&self, q0: &Joints, q1: &Joints) -> Result<Transition, TransitionError> {
         let limits = &self.model.geometry().limits;
+        // A measured start may sit a hair outside a limit (a joint resting on its stop): within
+        // the tolerance it is taken at the limit.
+        let mut start = *q0;
+        for j in 0..4 {
+            let near = q0[j] >= limits.min[j] - START_TOLERANCE[j]
+                && q0[j] <= limits.max[j] + START_TOLERANCE[j];
+            if near {
+                start[j] = q0[j].clamp(limits.min[j], limits.max[j]);
+            }
+        }
+        let q0 = &start;
         for q in [q0, q1] {
             if !limits.contains(q) {
                 return Err(TransitionError::OutsideLimits { q: *q });
