@@ -30,6 +30,8 @@ pub mod safety_flags {
     pub const JOINT_LIMIT: u32 = 1 << 3;
     /// A non-finite value in an input or in the computed command.
     pub const NON_FINITE: u32 = 1 << 4;
+    /// The drives braked by themselves (watchdog, a brake request) while a segment ran.
+    pub const DRIVES_BRAKED: u32 = 1 << 5;
 }
 
 /// One record per controller tick (1 kHz).

@@ -123,6 +123,8 @@ pub mod stop {
     pub const JOINT_LIMIT: u32 = 1 << 3;
     /// A non-finite input or output.
     pub const NON_FINITE: u32 = 1 << 4;
+    /// The drives braked by themselves while a segment ran.
+    pub const DRIVES_BRAKED: u32 = 1 << 5;
 }
 
 /// The phase, as reported.
@@ -177,6 +179,8 @@ pub struct Inputs {
     pub q: [f64; JOINTS],
     /// Joint velocities.
     pub qd: [f64; JOINTS],
+    /// The drives report that they are braked.
+    pub braked: bool,
     /// The newest wrench: force and torque in the tool frame, and its cell time (ns); `None`
     /// before the first.
     pub wrench: Option<([f64; 3], [f64; 3], u64)>,
@@ -381,6 +385,9 @@ impl Executor {
             return (self.braking(), None);
         }
         // Safety first.
+        if inputs.braked && self.running.is_some() {
+            return self.safe_stop(stop::DRIVES_BRAKED, now);
+        }
         let Some((force, torque, wrench_ns)) = inputs.wrench else {
             return self.safe_stop(stop::STALE_WRENCH, now);
         };
@@ -534,7 +541,13 @@ mod tests {
     }
 
     fn inputs(q: [f64; 4], t_ns: u64, force: [f64; 3]) -> Inputs {
-        Inputs { cell_time_ns: t_ns, q, qd: [0.0; 4], wrench: Some((force, [0.0; 3], t_ns)) }
+        Inputs {
+            cell_time_ns: t_ns,
+            q,
+            qd: [0.0; 4],
+            braked: false,
+            wrench: Some((force, [0.0; 3], t_ns)),
+        }
     }
 
     #[test]

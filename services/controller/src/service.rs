@@ -14,7 +14,7 @@ use sandcell_ipc::Domain;
 use sandcell_ipc::msg::{
     CommandMode, ControlPhase, ControllerOp, ControllerReply, ControllerRequest, ControllerStatus,
     JointCommand, ObjectModel, ReplyCode, ReplyStatus, SegmentKind, SegmentOutcome, ServiceState,
-    TrajectoryHeader,
+    TrajectoryHeader, drive_flags,
 };
 use sandcell_ipc::port::Request;
 use sandcell_ipc::runtime::{ClockMode, RealtimeConfig, Runtime, RuntimeOptions, mono_now_ns};
@@ -38,9 +38,10 @@ pub struct ControllerArgs {
     /// `lockstep` (the simulator waits for every command).
     #[arg(long, default_value = "realtime", value_parser = parse_clock)]
     pub clock: ClockMode,
-    /// Ask for SCHED_FIFO and locked memory.
+    /// Run under normal scheduling (by default the realtime clock asks for SCHED_FIFO and
+    /// locked memory, and falls back with a warning when the system refuses).
     #[arg(long)]
-    pub realtime: bool,
+    pub no_realtime: bool,
 }
 
 fn parse_clock(text: &str) -> Result<ClockMode, String> {
@@ -102,7 +103,8 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
     let domain = Domain::from_env_or(sandcell_ipc::domain::DEFAULT_DOMAIN)?;
     let options = RuntimeOptions {
         clock: args.clock,
-        realtime: args.realtime.then(RealtimeConfig::default),
+        realtime: (args.clock == ClockMode::Realtime && !args.no_realtime)
+            .then(RealtimeConfig::default),
         ..RuntimeOptions::new("controller", domain)
     };
     let mut rt = Runtime::start(options)?;
@@ -137,8 +139,13 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
         if let Some(state) = newest {
             let started = mono_now_ns();
             rt.clock.observe(state.stamp.cell_time_ns);
-            let inputs =
-                Inputs { cell_time_ns: state.stamp.cell_time_ns, q: state.q, qd: state.qd, wrench };
+            let inputs = Inputs {
+                cell_time_ns: state.stamp.cell_time_ns,
+                q: state.q,
+                qd: state.qd,
+                braked: state.drive_flags & drive_flags::BRAKED != 0,
+                wrench,
+            };
             let (command, ended) = exec.tick(&inputs, DT_S);
             publish(
                 &mut commands,

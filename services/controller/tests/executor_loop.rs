@@ -86,6 +86,7 @@ impl Cell {
             cell_time_ns: state.stamp.cell_time_ns,
             q: state.q,
             qd: state.qd,
+            braked: state.drive_flags & sandcell_ipc::msg::drive_flags::BRAKED != 0,
             wrench: self.last_wrench,
         };
         let (command, report) = self.exec.tick(&inputs, DT);
