@@ -2,7 +2,7 @@
 
 /// Settings for real-time scheduling.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
-#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
 pub struct RealtimeConfig {
     /// Ask for real-time scheduling at all.
     pub enabled: bool,
