@@ -131,6 +131,23 @@ fn in_process(seconds: f64) -> (Vec<u64>, Vec<u64>, Vec<Fig11Row>) {
     (free, contact_ns, fig)
 }
 
+/// A directory of the benchmark's, removed when dropped (also when the benchmark panics).
+struct TempDir(std::path::PathBuf);
+
+impl TempDir {
+    fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("sandcell-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        Self(dir)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
 /// A child process of the benchmark, stopped by its pid.
 struct Proc(Child);
 
@@ -147,9 +164,8 @@ impl Drop for Proc {
 /// share of ticks whose command did not arrive before the next joint state.
 fn across_processes(ticks: u64, rt: bool, load: bool) -> ((f64, f64, f64), f64) {
     let domain = TestDomain::new("ctlbench");
-    let dir = std::env::temp_dir().join(format!("sandcell-ctlbench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let sim_config = dir.join("sim.toml");
+    let dir = TempDir::new("ctlbench");
+    let sim_config = dir.0.join("sim.toml");
     std::fs::write(&sim_config, format!("clock = \"realtime\"\n[realtime]\nenabled = {rt}\n"))
         .expect("sim config");
     let spawn = |args: &[&str]| {
@@ -221,7 +237,6 @@ fn across_processes(ticks: u64, rt: bool, load: bool) -> ((f64, f64, f64), f64) 
         }
     }
     drop(loaders);
-    let _ = std::fs::remove_dir_all(&dir);
     (quantiles(latencies), late as f64 / published.len().max(1) as f64)
 }
 
