@@ -287,6 +287,17 @@ impl<T: Debug + Copy + ZeroCopySend + Stamped + 'static> Topic<T> {
 }
 
 impl<T: Debug + Copy + ZeroCopySend + Stamped + 'static> Sender<T> {
+    /// Connects receivers that opened since the last send and hands them the topic's history
+    /// (a send does this by itself). A sender that waits a long time between sends, as the
+    /// lockstep simulator waits for its command, calls it meanwhile, so that a receiver that
+    /// starts late still gets the last sample and the cell does not wait on itself.
+    pub fn connect_new_receivers(&self) -> Result<(), SendError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.publisher
+            .update_connections()
+            .map_err(|e| SendError::Transport { service: self.service, detail: format!("{e:?}") })
+    }
+
     /// Stamps `value` with the next sequence number and the publish time, sends it to every
     /// receiver, and wakes them. Returns the sequence number.
     pub fn send(&mut self, mut value: T) -> Result<u64, SendError> {

@@ -388,8 +388,12 @@ impl Executor {
         if inputs.braked && self.running.is_some() {
             return self.safe_stop(stop::DRIVES_BRAKED, now);
         }
-        let Some((force, torque, wrench_ns)) = inputs.wrench else {
-            return self.safe_stop(stop::STALE_WRENCH, now);
+        // Before the first wrench (the sensor starts after the drives) an idle robot holds
+        // without contact forces; a segment needs the sensor.
+        let (force, torque, wrench_ns) = match inputs.wrench {
+            Some(wrench) => wrench,
+            None if self.running.is_none() => ([0.0; 3], [0.0; 3], now),
+            None => return self.safe_stop(stop::STALE_WRENCH, now),
         };
         if !(finite(&inputs.q) && finite(&inputs.qd) && finite(&force) && finite(&torque)) {
             return self.safe_stop(stop::NON_FINITE, now);
@@ -551,11 +555,33 @@ mod tests {
     }
 
     #[test]
+    fn without_a_wrench_an_idle_robot_holds_but_a_segment_stops() {
+        let g = CellGeometry::default();
+        let mut exec = Executor::new(&g, &ExecutorParams::default()).unwrap();
+        let q = [0.2, 0.0, 0.0, 0.0];
+        let no_wrench = Inputs { wrench: None, ..inputs(q, 1_000_000, [0.0; 3]) };
+        let (command, _) = exec.tick(&no_wrench, 1e-3);
+        assert!(command.torque.is_some() && command.phase == Phase::Hold);
+        let waypoints = vec![Waypoint { t_s: 0.0, q, qd: [0.0; 4], qdd: [0.0; 4] }];
+        let segment = Segment {
+            id: 1,
+            kind: Kind::Free,
+            reference: Point3::origin(),
+            waypoints,
+            contact: None,
+        };
+        exec.execute(segment).unwrap();
+        let (command, report) = exec.tick(&Inputs { cell_time_ns: 2_000_000, ..no_wrench }, 1e-3);
+        assert_eq!((command.torque, command.flags), (None, stop::STALE_WRENCH));
+        assert!(matches!(report.map(|r| r.ending), Some(Ending::SafeStopped(_))));
+    }
+
+    #[test]
     fn bad_inputs_stop_the_robot_with_the_reason_and_nothing_non_finite_is_sent() {
         let g = CellGeometry::default();
         let params = ExecutorParams::default();
         let q = [0.2, 0.0, 0.0, 0.0];
-        let cases: [(Inputs, u32); 5] = [
+        let cases: [(Inputs, u32); 4] = [
             (inputs(q, 10_000_000, [-90.0, 0.0, 0.0]), stop::FORCE_LIMIT),
             (inputs([f64::NAN, 0.0, 0.0, 0.0], 10_000_000, [0.0; 3]), stop::NON_FINITE),
             (inputs([0.9, 0.0, 0.0, 0.0], 10_000_000, [0.0; 3]), stop::JOINT_LIMIT),
@@ -566,7 +592,6 @@ mod tests {
                 },
                 stop::STALE_WRENCH,
             ),
-            (Inputs { wrench: None, ..inputs(q, 10_000_000, [0.0; 3]) }, stop::STALE_WRENCH),
         ];
         for (input, flag) in cases {
             let mut exec = Executor::new(&g, &params).unwrap();

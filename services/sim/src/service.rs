@@ -176,7 +176,7 @@ fn tick_loop(
                 let answer = wait_for_command(
                     rt,
                     world,
-                    &commands,
+                    Streams { joint_state: &joint_state, wrench: &wrench, commands: &commands },
                     &robot,
                     &sensor,
                     snapshots,
@@ -224,10 +224,17 @@ fn publish(
 
 /// Lockstep: waits for the command answering the current tick (at most `limit` of wall time,
 /// if given), serving device requests and scans and sending heartbeats meanwhile.
+/// The streams a lockstep tick waits on.
+struct Streams<'a> {
+    joint_state: &'a sandcell_ipc::port::Sender<sandcell_ipc::msg::JointState>,
+    wrench: &'a sandcell_ipc::port::Sender<sandcell_ipc::msg::WrenchSample>,
+    commands: &'a sandcell_ipc::port::Receiver<JointCommand>,
+}
+
 fn wait_for_command(
     rt: &mut Runtime,
     world: &mut World,
-    commands: &sandcell_ipc::port::Receiver<JointCommand>,
+    streams: Streams<'_>,
     robot: &Server<DeviceRequest, DeviceReply>,
     sensor: &Server<DeviceRequest, DeviceReply>,
     snapshots: &Receiver<SnapshotRequest>,
@@ -235,13 +242,16 @@ fn wait_for_command(
 ) -> anyhow::Result<Option<JointCommand>> {
     let deadline = limit.map(|limit| std::time::Instant::now() + limit);
     loop {
-        while let Some(sample) = commands.receive()? {
+        while let Some(sample) = streams.commands.receive()? {
             let command = *sample.payload();
             if command.tick == world.tick() {
                 return Ok(Some(command));
             }
         }
         serve(world, robot, sensor, snapshots)?;
+        // A controller that starts after this tick's state was published gets it now.
+        streams.joint_state.connect_new_receivers()?;
+        streams.wrench.connect_new_receivers()?;
         rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
         let now = std::time::Instant::now();
         if deadline.is_some_and(|d| now >= d) || rt.shutdown_requested() {
@@ -249,7 +259,7 @@ fn wait_for_command(
         }
         let left =
             deadline.map_or(Duration::from_millis(5), |d| (d - now).min(Duration::from_millis(5)));
-        commands.wait(left)?;
+        streams.commands.wait(left)?;
     }
 }
 
