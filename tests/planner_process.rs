@@ -5,7 +5,7 @@ mod common;
 
 use std::time::Duration;
 
-use common::{spawn, watch_box_model};
+use common::{once_model_received, spawn, watch_box_model};
 use sandcell_ipc::msg::{PlannerOp, PlannerReply, PlannerRequest, ReplyCode, SegmentKind};
 use sandcell_ipc::runtime::create_node;
 use sandcell_ipc::services::{OBJECT_MODEL, PLANNER_COMMAND, TRAJECTORY};
@@ -36,8 +36,7 @@ fn the_planner_process_orders_the_faces_and_publishes_the_segments_of_one() {
         assert!(reply.status.message.as_str().contains("model 5"), "{:?}", reply.status);
 
         models.send(watch_box_model(5)).unwrap();
-        std::thread::sleep(Duration::from_millis(200));
-        let plan: PlannerReply = call(3, PlannerOp::Plan, 5, -1, start);
+        let plan: PlannerReply = once_model_received(|| call(3, PlannerOp::Plan, 5, -1, start));
         assert!(plan.status.is_ok(), "{:?}", plan.status);
         assert_eq!(plan.face_count, 13);
         let mut order = plan.order[..13].to_vec();
@@ -107,8 +106,7 @@ fn the_planner_process_orders_the_faces_and_publishes_the_segments_of_one() {
             .expect("the box has a bottom");
         bad.faces[bottom].sandable = 1;
         models.send(bad).unwrap();
-        std::thread::sleep(Duration::from_millis(200));
-        let reply = call(8, PlannerOp::Plan, 6, -1, start);
+        let reply = once_model_received(|| call(8, PlannerOp::Plan, 6, -1, start));
         assert_eq!(reply.status.code(), Some(ReplyCode::Failed), "{:?}", reply.status);
         assert!(
             reply.status.message.as_str().contains(&format!("face {bottom} ")),

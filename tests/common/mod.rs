@@ -140,6 +140,23 @@ pub fn scan_set(object_file: &str) -> (sandcell_sim::world::World, Vec<sandcell_
     (world, views)
 }
 
+/// Calls `plan` until the planner has the model it names (a model is a published sample the
+/// planner takes on its next round), at most 10 s; the last reply.
+pub fn once_model_received(
+    mut plan: impl FnMut() -> sandcell_ipc::msg::PlannerReply,
+) -> sandcell_ipc::msg::PlannerReply {
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    loop {
+        let reply = plan();
+        let missing = reply.status.code() == Some(ReplyCode::OutOfOrder)
+            && reply.status.message.as_str().contains("has not been received");
+        if !missing || std::time::Instant::now() > deadline {
+            return reply;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// The watch box as the modeler would describe it.
 pub fn watch_box_model(model_id: u64) -> sandcell_ipc::msg::ObjectModel {
     let object = sandcell_sim::object::Object::load(
@@ -243,7 +260,6 @@ pub fn sand_one_face(
         assert!(refused.status.message.as_str().contains("segment 77"), "{:?}", refused.status);
 
         models.send(watch_box_model(1)).unwrap();
-        std::thread::sleep(Duration::from_millis(200));
         let q_now = || {
             let deadline = std::time::Instant::now() + Duration::from_secs(10);
             loop {
@@ -262,7 +278,9 @@ pub fn sand_one_face(
                 op: op.code(),
                 face_id,
             };
-            let reply = planner_client.call(request, Duration::from_secs(60)).unwrap();
+            let reply = once_model_received(|| {
+                planner_client.call(request, Duration::from_secs(60)).unwrap()
+            });
             assert!(reply.status.is_ok(), "{op:?}: {:?}", reply.status);
             reply
         };
