@@ -1,6 +1,7 @@
 //! The controller's phases around the law: executing one segment at a time (free motion,
 //! approach until first contact, the contact phase, retract), holding between segments, and
-//! the safe stop. No IPC: the process feeds it one tick at a time.
+//! the safe stop. No ports: the process feeds it one tick at a time (the stop flags are the
+//! wire's).
 //!
 //! Switching is bump-free: a free-motion segment that starts away from its first waypoint
 //! (the robot pressed 1–2 mm into the belt when a retract begins) carries that offset and lets
@@ -111,21 +112,8 @@ impl Default for ExecutorParams {
     }
 }
 
-/// Why the robot was stopped (bit flags as on the wire).
-pub mod stop {
-    /// Contact force above the limit.
-    pub const FORCE_LIMIT: u32 = 1 << 0;
-    /// No joint state for the staleness limit.
-    pub const STALE_JOINT_STATE: u32 = 1 << 1;
-    /// The wrench older than the staleness limit.
-    pub const STALE_WRENCH: u32 = 1 << 2;
-    /// A joint outside its limits.
-    pub const JOINT_LIMIT: u32 = 1 << 3;
-    /// A non-finite input or output.
-    pub const NON_FINITE: u32 = 1 << 4;
-    /// The drives braked by themselves while a segment ran.
-    pub const DRIVES_BRAKED: u32 = 1 << 5;
-}
+/// Why the robot was stopped: the wire's safety flags.
+pub use sandcell_ipc::msg::safety_flags as stop;
 
 /// The phase, as reported.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
