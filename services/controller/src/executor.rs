@@ -262,16 +262,6 @@ impl Executor {
         })
     }
 
-    /// The law (for its network and task map).
-    pub fn law(&self) -> &AdaptiveImpedance {
-        &self.law
-    }
-
-    /// The segment running.
-    pub fn running(&self) -> Option<u64> {
-        self.running.as_ref().map(|r| r.segment.id)
-    }
-
     /// Starts `segment` at the next tick.
     pub fn execute(&mut self, segment: Segment) -> Result<(), Refused> {
         if self.stopped != 0 {
@@ -403,9 +393,9 @@ impl Executor {
         let qd = Vector4::from(inputs.qd);
         let tau_e = joint_forces(&self.geometry, &q, &Vector3::from(force), &Vector3::from(torque));
         let x_now = self.law.map().task(&q);
-        // Normal force in task space, for detection (τ_e = Jᵀ f).
-        let map = self.law.map();
-        let normal_force = (map.pseudo_inverse(&map.jacobian(&q)).transpose() * tau_e)[0];
+        // The force along the contact normal: the first task axis is world x, and J⁻ᵀ maps
+        // τ_e to the same x component whatever the reference point (J's first column is x̂).
+        let normal_force = tau_e[0];
 
         let mut report = None;
         let (setpoint, phase) = match self.running.as_mut() {

@@ -194,11 +194,6 @@ impl AdaptiveImpedance {
         })
     }
 
-    /// Λ and Γ.
-    pub fn lambda_gamma(&self) -> (f64, f64) {
-        (self.lambda, self.gamma)
-    }
-
     /// The task map in use.
     pub fn map(&self) -> &TaskMap {
         &self.map
@@ -214,11 +209,6 @@ impl AdaptiveImpedance {
     /// Zeroes the filtered force error (at a change of phase, so that it starts bump-free).
     pub fn reset_force_filter(&mut self) {
         self.force_filter = Vector4::zeros();
-    }
-
-    /// The network.
-    pub fn network(&self) -> &Rbf {
-        &self.rbf
     }
 
     /// One tick of `dt` seconds: measured `q`, `qd`, the joint-space contact forces `tau_e`.

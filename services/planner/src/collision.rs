@@ -169,15 +169,6 @@ impl CollisionModel {
         self.reach_m
     }
 
-    /// The names of the moving bodies (object first) and of the fixed bodies (belt housing
-    /// first).
-    pub fn body_names(&self) -> (Vec<&str>, Vec<&str>) {
-        (
-            self.moving.iter().map(|s| s.name.as_str()).collect(),
-            self.fixed.iter().map(|s| s.name.as_str()).collect(),
-        )
-    }
-
     /// Checks the pose `q`; the first pair closer than allowed is the error.
     pub fn check(&self, q: &Joints, phase: Phase) -> Result<(), Collision> {
         let world_from_object = world_from_object(&self.geometry, q);

@@ -145,16 +145,6 @@ impl<'a> Planner<'a> {
         Self { model, params }
     }
 
-    /// The collision model.
-    pub fn model(&self) -> &CollisionModel {
-        self.model
-    }
-
-    /// The settings.
-    pub fn params(&self) -> &TransitionParams {
-        &self.params
-    }
-
     /// Checks the straight line from `a` to `b` in `phase`.
     pub fn check_line(&self, a: &Joints, b: &Joints, phase: Phase) -> Result<(), Collision> {
         let samples = straight_line(a, b, self.model.reach_m(), self.params.max_step_m);
