@@ -62,7 +62,7 @@ fn main() {
     let runs = if smoke { 1 } else { 5 };
     let (object, faces) = watch_box();
     let config = PlannerConfig::default();
-    let start = config.geometry.scan_views(8)[0];
+    let start = config.geometry.scan_views(sandcell_cell::SCAN_TURNS)[0];
 
     println!("## Whole plan of the watch box (13 faces)\n");
     println!("| step | median ms |");

@@ -72,7 +72,7 @@ fn the_modeler_and_inspector_processes_turn_scans_into_a_model_and_verdicts() {
                 .unwrap();
         let mut world = World::new(SimConfig::default(), object);
         assert!(call(ModelerOp::BeginScanSet, 1, 9).status.is_ok());
-        let poses = sandcell_cell::CellGeometry::default().scan_views(8);
+        let poses = sandcell_cell::CellGeometry::default().scan_views(sandcell_cell::SCAN_TURNS);
         for (view, q) in poses.iter().enumerate() {
             let header = CloudHeader {
                 cloud_id: view as u64 + 1,

@@ -25,7 +25,7 @@ fn the_planner_process_orders_the_faces_and_publishes_the_segments_of_one() {
                 PlannerRequest { request_id, model_id, q_start: q, op: op.code(), face_id };
             client.call(request, Duration::from_secs(120)).expect("planner reply")
         };
-        let start = sandcell_cell::CellGeometry::default().scan_views(8)[0];
+        let start = sandcell_cell::CellGeometry::default().scan_views(sandcell_cell::SCAN_TURNS)[0];
 
         // Before any plan: refused, and the reason says what to do.
         let reply = call(1, PlannerOp::Segments, 0, 0, start);

@@ -8,7 +8,9 @@ use nalgebra::{Isometry3, Point3, Vector3};
 use sandcell_cell::{BoxBody, CellGeometry, Joints, gripper_boxes, world_from_object};
 use sandcell_planner::collision::{CollisionModel, Phase};
 use sandcell_planner::config::PlannerConfig;
-use sandcell_planner::job::{JobFace, JobPlan, PlanError, SegmentKind, job_face};
+use sandcell_planner::job::{
+    JobFace, JobPlan, PlanError, SegmentKind, job_face, scan_view_segment,
+};
 use sandcell_planner::order::{GaParams, genetic, held_karp};
 use sandcell_planner::transition::{Method, Planner, TransitionParams};
 use sandcell_sim::object::Object;
@@ -160,7 +162,7 @@ fn every_sample_of_the_watch_box_plan_is_free_when_rechecked_at_four_times_the_d
     let object = watch_box();
     let geometry = CellGeometry::default();
     let config = PlannerConfig::default();
-    let start = geometry.scan_views(8)[0];
+    let start = geometry.scan_views(sandcell_cell::SCAN_TURNS)[0];
     let plan = JobPlan::new(&config, &object.vertices, faces(&object), &start).unwrap();
     let report = plan.order();
     assert_eq!(report.order.len(), 13);
@@ -204,8 +206,13 @@ fn a_transition_whose_straight_line_crosses_the_belt_housing_is_repaired() {
     let object = watch_box();
     let geometry = CellGeometry::default();
     let config = PlannerConfig::default();
-    let plan = JobPlan::new(&config, &object.vertices, faces(&object), &geometry.scan_views(8)[0])
-        .unwrap();
+    let plan = JobPlan::new(
+        &config,
+        &object.vertices,
+        faces(&object),
+        &geometry.scan_views(sandcell_cell::SCAN_TURNS)[0],
+    )
+    .unwrap();
     // From the standoff of the +x side to that of the +y side: turning a quarter at the belt
     // swings the box's corners into it.
     let names: Vec<&str> = plan.faces().iter().map(|f| f.target.name.as_str()).collect();
@@ -265,7 +272,7 @@ fn on_the_watch_box_the_ga_reaches_the_held_karp_optimum_for_95_of_100_seeds() {
         &PlannerConfig::default(),
         &object.vertices,
         faces(&object),
-        &geometry.scan_views(8)[0],
+        &geometry.scan_views(sandcell_cell::SCAN_TURNS)[0],
     )
     .unwrap();
     let cost = plan.cost_matrix();
@@ -301,9 +308,35 @@ fn a_face_that_cannot_be_presented_is_named() {
         &PlannerConfig::default(),
         &object.vertices,
         faces,
-        &geometry.scan_views(8)[0],
+        &geometry.scan_views(sandcell_cell::SCAN_TURNS)[0],
     )
     .unwrap_err();
     assert!(matches!(error, PlanError::Unreachable(ref list) if list.len() == 1), "{error}");
     assert!(error.to_string().contains("\"underside lip\""), "{error}");
+}
+
+#[test]
+fn the_moves_through_the_scan_views_are_free_for_the_watch_box_and_need_no_model() {
+    let object = watch_box();
+    let geometry = CellGeometry::default();
+    let config = PlannerConfig::default();
+    let checker = Checker::new(&geometry, &object);
+    let views = geometry.scan_views(sandcell_cell::SCAN_TURNS);
+    // From the simulator's start pose (the drives' rest) through every view and back to the first.
+    let mut q: Joints = [0.0, 0.0, 0.0, 0.0];
+    let mut checked = 0;
+    for view in (0..views.len()).chain([0]) {
+        let segment = scan_view_segment(&config, &q, view).unwrap();
+        let poses: Vec<Joints> = segment.samples.iter().map(|s| s.q).collect();
+        assert_eq!(*poses.last().unwrap(), views[view]);
+        for pose in densified(&poses, 0.3, config.transition.max_step_m / 4.0) {
+            let (gap, pair) = checker.gap(&pose, false);
+            assert!(gap > 0.0, "view {view}: {pair} overlap at {pose:?}");
+            checked += 1;
+        }
+        q = views[view];
+    }
+    assert!(checked > 1000, "{checked}");
+    let error = scan_view_segment(&config, &q, views.len()).unwrap_err();
+    assert!(error.to_string().contains("scan view 9 does not exist"), "{error}");
 }

@@ -127,7 +127,11 @@ pub fn scan_set(object_file: &str) -> (sandcell_sim::world::World, Vec<sandcell_
     let object = sandcell_sim::object::Object::load(&path).unwrap();
     let mut world = sandcell_sim::world::World::new(sandcell_sim::SimConfig::default(), object);
     let mut views = Vec::new();
-    for (i, q) in sandcell_cell::CellGeometry::default().scan_views(8).into_iter().enumerate() {
+    for (i, q) in sandcell_cell::CellGeometry::default()
+        .scan_views(sandcell_cell::SCAN_TURNS)
+        .into_iter()
+        .enumerate()
+    {
         world
             .set_state(sandcell_sim::dynamics::State { q: Vector4::from(q), qd: Vector4::zeros() });
         let (points, _) = world.capture(i as u64 + 1);

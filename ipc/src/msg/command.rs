@@ -172,6 +172,9 @@ wire_enum! {
         ToScanStation = 2 => "to_scan_station",
         /// Forget the plan.
         Reset = 3 => "reset",
+        /// Publish a move from `q_start` to view `face_id` of the scan set (0-based), checked
+        /// against the scan envelope in place of the object; needs no model or plan.
+        ScanView = 4 => "scan_view",
     }
 }
 

@@ -140,6 +140,9 @@ pub struct GeometryError {
     pub expected: &'static str,
 }
 
+/// Turns of θ2 in a scan set (CELL.md §1); the set has one tilted view more.
+pub const SCAN_TURNS: usize = 8;
+
 impl CellGeometry {
     /// The joint poses of a scan set (CELL.md §1): `turns` views about θ2, evenly spaced from
     /// −3.0 rad, then one view tilted by θ1 to its lower limit to see the top; x and y from the

@@ -55,7 +55,7 @@ mod tests {
     #[test]
     fn a_scan_set_turns_in_even_steps_and_ends_with_a_tilted_view_within_the_limits() {
         let g = CellGeometry::default();
-        let views = g.scan_views(8);
+        let views = g.scan_views(crate::SCAN_TURNS);
         assert_eq!(views.len(), 9);
         for pair in views[..8].windows(2) {
             assert!((pair[1][3] - pair[0][3] - core::f64::consts::FRAC_PI_4).abs() < 1e-12);

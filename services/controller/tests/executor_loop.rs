@@ -38,7 +38,7 @@ impl Cell {
             .sandable_faces()
             .map(|(i, f)| job_face(i as u32, f.name.clone(), f.normal, f.centroid))
             .collect();
-        let start = config.geometry.scan_views(8)[0];
+        let start = config.geometry.scan_views(sandcell_cell::SCAN_TURNS)[0];
         let plan = JobPlan::new(&config, &object.vertices, faces, &start).unwrap();
         let mut world = World::new(SimConfig::default(), object.clone());
         world.set_state(State { q: start.into(), qd: nalgebra::Vector4::zeros() });

@@ -78,6 +78,42 @@ pub struct PlannerConfig {
     pub contact: ContactConfig,
     /// Waypoint period, s.
     pub period_s: f64,
+    /// The box, object frame, that any object the cell can model lies in (the modeler's field
+    /// limits): the moves between scan views, made before a model exists, are checked with it
+    /// in place of the object.
+    pub scan_envelope: ScanEnvelope,
+}
+
+/// An axis-aligned box in the object frame, m.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct ScanEnvelope {
+    /// Lower corner.
+    pub min: [f64; 3],
+    /// Upper corner.
+    pub max: [f64; 3],
+}
+
+impl Default for ScanEnvelope {
+    fn default() -> Self {
+        Self { min: [-0.15, -0.15, 0.0], max: [0.15, 0.15, 0.20] }
+    }
+}
+
+impl ScanEnvelope {
+    /// The box's eight corners.
+    pub fn corners(&self) -> Vec<nalgebra::Point3<f64>> {
+        let (a, b) = (self.min, self.max);
+        (0..8)
+            .map(|k| {
+                nalgebra::Point3::new(
+                    if k & 1 == 0 { a[0] } else { b[0] },
+                    if k & 2 == 0 { a[1] } else { b[1] },
+                    if k & 4 == 0 { a[2] } else { b[2] },
+                )
+            })
+            .collect()
+    }
 }
 
 impl Default for PlannerConfig {
@@ -95,6 +131,7 @@ impl Default for PlannerConfig {
             transition: TransitionParams::default(),
             contact: ContactConfig::default(),
             period_s: 1e-3,
+            scan_envelope: ScanEnvelope::default(),
         }
     }
 }
@@ -203,6 +240,19 @@ impl PlannerConfig {
                 key: "exact-max-faces / exact-default-max-faces".to_owned(),
                 value: format!("{} / {}", self.exact_max_faces, self.exact_default_max_faces),
                 expected: "exact-default-max-faces ≤ exact-max-faces ≤ 16",
+            });
+        }
+        let envelope = &self.scan_envelope;
+        let ordered = (0..3).all(|i| {
+            envelope.min[i].is_finite()
+                && envelope.max[i].is_finite()
+                && envelope.min[i] < envelope.max[i]
+        });
+        if !ordered {
+            return Err(ConfigError {
+                key: "scan-envelope".to_owned(),
+                value: format!("{:?}..{:?}", envelope.min, envelope.max),
+                expected: "finite corners with min below max on every axis",
             });
         }
         if self.genetic.population < 2 || self.genetic.generations == 0 {

@@ -126,6 +126,14 @@ pub enum PlanError {
     /// A face id not in the plan.
     #[error("face {0} is not in the plan")]
     UnknownFace(u32),
+    /// A scan view the scan set does not have.
+    #[error("scan view {view} does not exist: the scan set has views 0..{views}")]
+    UnknownView {
+        /// The view asked for.
+        view: usize,
+        /// Views in the scan set.
+        views: usize,
+    },
     /// A segment would be longer than the wire allows.
     #[error("joint limits: {0}")]
     Limits(#[from] crate::lspb::LimitError),
@@ -321,7 +329,10 @@ impl JobPlan {
             Some(id) => {
                 (self.poses[self.index(id)?].inspect, format!("to the inspection of face {id}"))
             }
-            None => (self.model.geometry().scan_views(8)[0], "to the scan station".to_owned()),
+            None => (
+                self.model.geometry().scan_views(sandcell_cell::SCAN_TURNS)[0],
+                "to the scan station".to_owned(),
+            ),
         };
         self.free_segment(&what, from, &goal, face_id)
     }
@@ -422,4 +433,40 @@ pub fn job_face(
     centroid: Point3<f64>,
 ) -> JobFace {
     JobFace { face_id, target: FaceTarget { name, normal, centroid } }
+}
+/// The move from `from` to view `view` of the scan set, made before any model exists: every
+/// body is checked against the scan envelope (`scan-envelope`, the box any object the cell can
+/// model lies in) in place of the object, so the move is safe whatever the object turns out to be.
+pub fn scan_view_segment(
+    config: &PlannerConfig,
+    from: &Joints,
+    view: usize,
+) -> Result<Segment, PlanError> {
+    config.validate()?;
+    let geometry = &config.geometry;
+    let views = geometry.scan_views(sandcell_cell::SCAN_TURNS);
+    let goal = *views.get(view).ok_or(PlanError::UnknownView { view, views: views.len() })?;
+    let model = CollisionModel::new(
+        geometry,
+        &config.scan_envelope.corners(),
+        config.margin_m,
+        config.contact_margin_m,
+    )?;
+    let what = format!("to scan view {view}");
+    let transition = Planner::new(&model, config.transition)
+        .plan(from, &goal)
+        .map_err(|error| PlanError::Transition { what, error: Box::new(error) })?;
+    let samples = time_scale(
+        &transition.vias,
+        &geometry.limits.velocity,
+        &geometry.limits.acceleration,
+        config.period_s,
+    )?;
+    Ok(Segment {
+        kind: SegmentKind::Transition,
+        face_id: None,
+        samples,
+        method: Some(transition.method),
+        contact_x_m: 0.0,
+    })
 }

@@ -15,8 +15,8 @@ use sandcell_ipc::port::SliceSender;
 use sandcell_ipc::runtime::{Runtime, RuntimeOptions};
 use sandcell_ipc::services::{OBJECT_MODEL, PLANNER_COMMAND, TRAJECTORY};
 
-use crate::config::PlannerConfig;
-use crate::job::{JobFace, JobPlan, PlanError, Segment, SegmentKind, job_face};
+use crate::config::{ContactConfig, PlannerConfig};
+use crate::job::{JobFace, JobPlan, PlanError, Segment, SegmentKind, job_face, scan_view_segment};
 
 const _: () = assert!(crate::config::MAX_FEED_POINTS == MAX_FEED_POINTS);
 
@@ -83,13 +83,51 @@ pub fn run(args: PlannerArgs) -> anyhow::Result<()> {
                 Some(PlannerOp::Segments) => with_plan(&current, &asked).and_then(|c| {
                     let face = face_id(&asked)?;
                     let segments = c.plan.sanding_segments(&asked.q_start, face).map_err(failed)?;
-                    publish(&mut trajectories, c, &segments, &mut next_segment_id, &mut reply)
+                    publish(
+                        &mut trajectories,
+                        c.plan_id,
+                        &c.plan.config().contact,
+                        &segments,
+                        &mut next_segment_id,
+                        &mut reply,
+                    )
                 }),
                 Some(PlannerOp::ToScanStation) => with_plan(&current, &asked).and_then(|c| {
                     let face = u32::try_from(asked.face_id).ok();
                     let segment = c.plan.to_scan_station(&asked.q_start, face).map_err(failed)?;
-                    publish(&mut trajectories, c, &[segment], &mut next_segment_id, &mut reply)
+                    publish(
+                        &mut trajectories,
+                        c.plan_id,
+                        &c.plan.config().contact,
+                        &[segment],
+                        &mut next_segment_id,
+                        &mut reply,
+                    )
                 }),
+                Some(PlannerOp::ScanView) => {
+                    let view = usize::try_from(asked.face_id).map_err(|_| {
+                        Refusal(
+                            ReplyCode::InvalidRequest,
+                            format!(
+                                "scan view {} does not exist: views are 0-based",
+                                asked.face_id
+                            ),
+                        )
+                    });
+                    view.and_then(|view| {
+                        let segment =
+                            scan_view_segment(&config, &asked.q_start, view).map_err(failed)?;
+                        let plan_id = current.as_ref().map_or(0, |c| c.plan_id);
+                        publish(
+                            &mut trajectories,
+                            plan_id,
+                            &config.contact,
+                            &[segment],
+                            &mut next_segment_id,
+                            &mut reply,
+                        )
+                    })
+                }
                 Some(PlannerOp::Reset) => {
                     current = None;
                     Ok(())
@@ -226,7 +264,8 @@ fn describe(current: &Current, reply: &mut PlannerReply) {
 
 fn publish(
     sender: &mut SliceSender<TrajectoryHeader, Waypoint>,
-    current: &Current,
+    plan_id: u64,
+    contact: &ContactConfig,
     segments: &[Segment],
     next_segment_id: &mut u64,
     reply: &mut PlannerReply,
@@ -243,7 +282,7 @@ fn publish(
     }
     reply.first_segment_id = *next_segment_id;
     for segment in segments {
-        let header = header(current, segment, *next_segment_id);
+        let header = header(plan_id, contact, segment, *next_segment_id);
         let samples = &segment.samples;
         sender
             .send_from_fn(header, samples.len(), |i| {
@@ -265,7 +304,12 @@ fn publish(
     Ok(())
 }
 
-fn header(current: &Current, segment: &Segment, segment_id: u64) -> TrajectoryHeader {
+fn header(
+    plan_id: u64,
+    settings: &ContactConfig,
+    segment: &Segment,
+    segment_id: u64,
+) -> TrajectoryHeader {
     use sandcell_ipc::msg::SegmentKind as Wire;
     let kind = match segment.kind {
         SegmentKind::Transition => Wire::Transition,
@@ -275,7 +319,6 @@ fn header(current: &Current, segment: &Segment, segment_id: u64) -> TrajectoryHe
     };
     let mut contact = ContactSetpoint::default();
     if segment.kind == SegmentKind::Sand {
-        let settings = &current.plan.config().contact;
         contact.force_n = settings.force_n;
         contact.position_m = segment.contact_x_m;
         contact.duration_s = settings.duration_s;
@@ -290,7 +333,7 @@ fn header(current: &Current, segment: &Segment, segment_id: u64) -> TrajectoryHe
     };
     TrajectoryHeader {
         segment_id,
-        plan_id: current.plan_id,
+        plan_id,
         contact,
         duration_s,
         kind: kind.code(),
