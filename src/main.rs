@@ -13,15 +13,24 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Start the cell from its config file and run a batch.
+    /// Start the cell from its config file and run a batch (or resume the journal's).
     Run {
         /// The cell config.
         #[arg(long, default_value = "cells/sim.toml")]
         config: std::path::PathBuf,
-        /// Run at 1 kHz wall-clock instead of lockstep.
+        /// Run at 1 kHz wall-clock instead of the config's clock.
         #[arg(long)]
         realtime: bool,
+        /// Begin a new batch even if the journal holds an unfinished one.
+        #[arg(long)]
+        new_batch: bool,
     },
+    /// Cell configs.
+    #[command(subcommand)]
+    Config(ConfigCommand),
+    /// Commands to a running cell's supervisor.
+    #[command(subcommand)]
+    Cell(CellCommand),
     /// Run one service of the cell (started by the supervisor).
     Service {
         /// The service's name.
@@ -40,6 +49,71 @@ enum Command {
     /// IPC diagnostics: stream, receive and time samples through the cell's services.
     #[command(subcommand)]
     Probe(sandcell_probe::ProbeCommand),
+}
+
+#[derive(Debug, Subcommand)]
+enum ConfigCommand {
+    /// Check a cell config and every file it points at, without starting anything.
+    Check {
+        /// The cell config.
+        file: std::path::PathBuf,
+    },
+}
+
+#[derive(Debug, clap::Args)]
+struct CellTarget {
+    /// The cell config (for its domain; `$SANDCELL_DOMAIN` overrides it).
+    #[arg(long, default_value = "cells/sim.toml")]
+    config: std::path::PathBuf,
+}
+
+#[derive(Debug, Subcommand)]
+enum CellCommand {
+    /// Stop after the current step; the robot holds.
+    Pause(CellTarget),
+    /// Go on from where the job paused.
+    Resume(CellTarget),
+    /// End the batch (the journal keeps what was done).
+    Abort(CellTarget),
+    /// Serve a device by another backend (commissioning; refused while in contact).
+    Swap {
+        /// robot, sensor or scanner.
+        device: String,
+        /// The backend: sim, netft, files.
+        backend: String,
+        #[command(flatten)]
+        target: CellTarget,
+    },
+    /// Print the cell state once.
+    State(CellTarget),
+}
+
+fn cell_domain(target: &CellTarget) -> anyhow::Result<sandcell_ipc::Domain> {
+    let config = sandcell_supervisor::CellConfig::load(&target.config)?;
+    Ok(config.domain()?)
+}
+
+fn cell_command(command: CellCommand) -> anyhow::Result<()> {
+    use sandcell_ipc::msg::{Device, SupervisorOp};
+    use sandcell_supervisor::control;
+    let answer = match command {
+        CellCommand::Pause(t) => control::command(&cell_domain(&t)?, SupervisorOp::Pause, None)?,
+        CellCommand::Resume(t) => control::command(&cell_domain(&t)?, SupervisorOp::Resume, None)?,
+        CellCommand::Abort(t) => control::command(&cell_domain(&t)?, SupervisorOp::Abort, None)?,
+        CellCommand::Swap { device, backend, target } => {
+            let device =
+                Device::ALL.iter().copied().find(|d| d.name() == device).ok_or_else(|| {
+                    anyhow::anyhow!("unknown device {device:?}: use robot, sensor or scanner")
+                })?;
+            control::command(&cell_domain(&target)?, SupervisorOp::Swap, Some((device, &backend)))?
+        }
+        CellCommand::State(t) => {
+            let state = control::cell_state(&cell_domain(&t)?, std::time::Duration::from_secs(3))?;
+            control::describe(&state)
+        }
+    };
+    println!("{}", answer.trim_end());
+    Ok(())
 }
 
 /// The services this binary runs, by name.
@@ -81,14 +155,28 @@ fn main() {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Run { config, realtime } => {
-            let mode = if realtime { "realtime" } else { "lockstep" };
-            anyhow::bail!(
-                "sandcell run ({mode}, {}) is not yet available in this build: the supervisor is \
-                 not part of it yet. `sandcell probe` checks this machine's IPC meanwhile.",
-                config.display()
-            )
+        Command::Run { config, realtime, new_batch } => {
+            let exe = std::env::current_exe()
+                .map_err(|e| anyhow::anyhow!("cannot find the sandcell executable: {e}"))?;
+            sandcell_supervisor::run(&sandcell_supervisor::RunOptions {
+                config,
+                realtime,
+                new_batch,
+                exe,
+            })
         }
+        Command::Config(ConfigCommand::Check { file }) => {
+            let config = sandcell_supervisor::CellConfig::load(&file)?;
+            println!(
+                "{}: ok ({} services, {} objects, {} clock)",
+                file.display(),
+                config.services.len(),
+                config.batch.objects,
+                config.clock.name()
+            );
+            Ok(())
+        }
+        Command::Cell(command) => cell_command(command),
         Command::Service { name, args } => service(&name, args),
         Command::Model { views } => {
             let model = sandcell_modeler::offline::model_folder(&views)?;

@@ -37,6 +37,7 @@
 
 pub mod domain;
 pub mod msg;
+pub mod nodes;
 pub mod port;
 pub mod runtime;
 pub mod services;

@@ -762,6 +762,11 @@ where
     pub fn is_connected(&self) -> bool {
         self.inner.is_connected()
     }
+
+    /// True if the request reached at least one server.
+    pub fn reached_a_server(&self) -> bool {
+        self.inner.number_of_server_connections() > 0
+    }
 }
 
 impl<Req, Rep> Server<Req, Rep>

@@ -17,8 +17,8 @@ use crate::msg::{
     CellState, CloudHeader, ControllerReply, ControllerRequest, ControllerStatus, DeviceReply,
     DeviceRequest, Heartbeat, InspectionResult, InspectorReply, InspectorRequest, JointCommand,
     JointState, MAX_CLOUD_POINTS, MAX_WAYPOINTS, ModelerReply, ModelerRequest, ObjectModel,
-    PlannerReply, PlannerRequest, Point, ScannerReply, ScannerRequest, TrajectoryHeader, Waypoint,
-    WrenchSample,
+    PlannerReply, PlannerRequest, Point, ScannerReply, ScannerRequest, SupervisorReply,
+    SupervisorRequest, TrajectoryHeader, Waypoint, WrenchSample,
 };
 
 /// Quality of service of a publish-subscribe service.
@@ -237,6 +237,10 @@ pub const ROBOT_COMMAND: Rpc<DeviceRequest, DeviceReply> =
 pub const SENSOR_COMMAND: Rpc<DeviceRequest, DeviceReply> =
     Rpc::new("sandcell/sensor/command", COMMAND_QOS);
 
+/// Requests to the supervisor (pause, resume, abort, device swap).
+pub const SUPERVISOR_COMMAND: Rpc<SupervisorRequest, SupervisorReply> =
+    Rpc::new("sandcell/supervisor/command", COMMAND_QOS);
+
 /// Messaging pattern of a catalogue entry.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Pattern {
@@ -280,6 +284,7 @@ pub fn catalogue() -> Vec<ServiceInfo> {
         INSPECTOR_COMMAND.info(),
         ROBOT_COMMAND.info(),
         SENSOR_COMMAND.info(),
+        SUPERVISOR_COMMAND.info(),
     ]
 }
 

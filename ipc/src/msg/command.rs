@@ -6,7 +6,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-use super::{InspectionResult, JOINTS, MAX_FACES, MessageText, codes::wire_enum};
+use super::{InspectionResult, JOINTS, MAX_FACES, MessageText, ShortText, codes::wire_enum};
 
 wire_enum! {
     /// Outcome class of a request.
@@ -382,4 +382,66 @@ pub struct DeviceReply {
     pub request_id: u64,
     /// Outcome.
     pub status: ReplyStatus,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Supervisor
+
+wire_enum! {
+    /// What the supervisor is asked to do (by an operator's tool).
+    pub enum SupervisorOp {
+        /// Stop at the end of the current step; the robot holds.
+        Pause = 0 => "pause",
+        /// Go on from where the job paused.
+        Resume = 1 => "resume",
+        /// End the batch: the robot holds, the journal keeps what was done.
+        Abort = 2 => "abort",
+        /// Serve `device` by `backend` from now on (commissioning); refused while the robot is
+        /// in contact.
+        Swap = 3 => "swap",
+    }
+}
+
+wire_enum! {
+    /// A device of the cell.
+    pub enum Device {
+        /// The robot drives (and the fixture).
+        Robot = 0 => "robot",
+        /// The force/torque sensor.
+        Sensor = 1 => "sensor",
+        /// The structured-light scanner.
+        Scanner = 2 => "scanner",
+    }
+}
+
+/// A request to the supervisor.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/SupervisorRequest")]
+pub struct SupervisorRequest {
+    /// Chosen by the caller.
+    pub request_id: u64,
+    /// [`SupervisorOp`] code.
+    pub op: u32,
+    /// For `Swap`: the [`Device`] code.
+    pub device: u32,
+    /// For `Swap`: the backend's name as in the cell config (`sim`, `netft`, `files`, …).
+    pub backend: ShortText,
+    /// Always 0.
+    pub reserved: u32,
+}
+
+/// The supervisor's reply.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/SupervisorReply")]
+pub struct SupervisorReply {
+    /// The request answered.
+    pub request_id: u64,
+    /// [`super::JobState`] code after the request.
+    pub state: u32,
+    /// Outcome; a refusal says why (for example: the robot is in contact).
+    pub status: ReplyStatus,
+    /// Always 0.
+    pub reserved: u32,
 }

@@ -32,6 +32,21 @@ pub mod safety_flags {
     pub const NON_FINITE: u32 = 1 << 4;
     /// The drives braked by themselves (watchdog, a brake request) while a segment ran.
     pub const DRIVES_BRAKED: u32 = 1 << 5;
+
+    /// The flags in words, comma-separated ("none" for 0).
+    pub fn describe(bits: u32) -> String {
+        let names = [
+            (FORCE_LIMIT, "force limit"),
+            (STALE_JOINT_STATE, "stale joint state"),
+            (STALE_WRENCH, "stale wrench"),
+            (JOINT_LIMIT, "joint limit"),
+            (NON_FINITE, "non-finite value"),
+            (DRIVES_BRAKED, "drives braked"),
+        ];
+        let words: Vec<&str> =
+            names.iter().filter(|(bit, _)| bits & bit != 0).map(|(_, name)| *name).collect();
+        if words.is_empty() { "none".to_owned() } else { words.join(", ") }
+    }
 }
 
 /// One record per controller tick (1 kHz).

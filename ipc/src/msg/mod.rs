@@ -98,6 +98,8 @@ mod layout_tests {
             InspectorReply => (368, 8, "sandcell/InspectorReply"),
             DeviceRequest => (16, 8, "sandcell/DeviceRequest"),
             DeviceReply => (272, 8, "sandcell/DeviceReply"),
+            SupervisorRequest => (56, 8, "sandcell/SupervisorRequest"),
+            SupervisorReply => (280, 8, "sandcell/SupervisorReply"),
         }
     }
 
@@ -157,6 +159,8 @@ mod layout_tests {
             InspectorReply { request_id, result, status },
             DeviceRequest { request_id, op, arg },
             DeviceReply { request_id, status },
+            SupervisorRequest { request_id, op, device, backend, reserved },
+            SupervisorReply { request_id, state, status, reserved },
         }
     }
 

@@ -73,11 +73,12 @@ pub enum ConfigError {
     },
 }
 
-fn load(path: &PathBuf) -> Result<ExecutorParams, ConfigError> {
+/// Reads a controller config file (defaults for every key not given).
+pub fn load_config(path: &std::path::Path) -> Result<ExecutorParams, ConfigError> {
     let text = std::fs::read_to_string(path)
-        .map_err(|source| ConfigError::Read { path: path.clone(), source })?;
+        .map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
     toml::from_str(&text)
-        .map_err(|e| ConfigError::Invalid { path: path.clone(), message: e.to_string() })
+        .map_err(|e| ConfigError::Invalid { path: path.to_owned(), message: e.to_string() })
 }
 
 /// Segments kept for execution requests (the newest last).
@@ -95,7 +96,7 @@ struct Received {
 /// Runs the controller until SIGTERM/SIGINT.
 pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
     let params = match &args.config {
-        Some(path) => load(path)?,
+        Some(path) => load_config(path)?,
         None => ExecutorParams::default(),
     };
     let geometry = CellGeometry::default();
@@ -269,8 +270,8 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The executor's segment of a received one; sand and approach follow the face's centre
-/// from the newest model.
+/// The executor's segment of a received one; approach, sand and retract follow the face's
+/// centre from the newest model.
 fn segment(received: &Received, model: Option<&ObjectModel>) -> Result<Segment, String> {
     let header = &received.header;
     let kind = match header.kind() {
@@ -284,7 +285,11 @@ fn segment(received: &Received, model: Option<&ObjectModel>) -> Result<Segment, 
             ));
         }
     };
-    let reference = if kind == Kind::Free || header.target_face < 0 {
+    // The face's centre for everything near the belt (the approach, the contact, the retract
+    // that leaves it), so the task coordinates do not jump between those segments; the object's
+    // origin for transitions.
+    let near_belt = header.kind() != Some(SegmentKind::Transition);
+    let reference = if !near_belt || header.target_face < 0 {
         Point3::origin()
     } else {
         let face = model

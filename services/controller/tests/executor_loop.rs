@@ -154,6 +154,41 @@ fn a_face_is_sanded_through_the_planners_segments() {
 }
 
 #[test]
+fn between_sanding_and_the_retract_the_contact_is_held_however_long_the_wait() {
+    let mut cell = Cell::new();
+    let order = cell.plan.order().order.clone();
+    let face = cell.plan.faces()[order[0]].face_id;
+    let start = cell.world.joint_state().q;
+    let to_station = cell.plan.to_scan_station(&start, Some(face)).unwrap();
+    cell.exec.execute(cell.segment(1, &to_station)).unwrap();
+    assert_eq!(cell.run(20_000, |_| {}).ending, Ending::Completed);
+    let inspect = cell.world.joint_state().q;
+    let planned = cell.plan.sanding_segments(&inspect, face).unwrap();
+    let mut peak: f64 = 0.0;
+    for (k, p) in planned.iter().enumerate() {
+        cell.exec.execute(cell.segment(2 + k as u64, p)).unwrap();
+        let report = cell.run(60_000, |world| peak = peak.max(world.contact().normal_force_n));
+        assert_eq!(report.ending, Ending::Completed, "{:?} {report:?}", p.kind);
+        // The supervisor takes its time before the next segment: half a second of cell time.
+        let mut idle = Vec::new();
+        for _ in 0..500 {
+            let (command, report) = cell.step();
+            assert!(report.is_none() && command.torque.is_some(), "{command:?}");
+            idle.push(cell.world.contact().normal_force_n);
+            peak = peak.max(cell.world.contact().normal_force_n);
+        }
+        if p.kind == sandcell_planner::job::SegmentKind::Sand {
+            let worst = idle.iter().map(|f| (f - 25.0).abs()).fold(0.0, f64::max);
+            println!("after sanding, 500 idle ticks: contact force within {worst:.2} N of 25 N");
+            assert!(worst < 3.0, "the contact was not held: {worst} N off");
+        }
+    }
+    println!("peak contact force {peak:.1} N");
+    assert!(peak < 60.0, "peak {peak} N");
+    assert!(cell.world.contact().normal_force_n == 0.0, "retracted from the belt");
+}
+
+#[test]
 fn a_stalled_wrench_in_contact_stops_the_robot_within_5_ms_and_it_leaves_the_belt() {
     let mut cell = Cell::new();
     let face = cell.plan.faces()[cell.plan.order().order[0]].face_id;

@@ -16,8 +16,9 @@ use sandcell_cell::Joints;
 use crate::collision::{Collision, CollisionModel, Phase};
 use crate::path::straight_line;
 
-/// How far outside its limits a measured start pose may be [m, m, rad, rad].
-const START_TOLERANCE: Joints = [1e-4, 1e-4, 1e-3, 1e-3];
+/// How far outside its limits a measured start pose may be [m, m, rad, rad]: a joint held at
+/// a pose on its limit (the tilted scan view) rests a few mrad into its hard stop.
+const START_TOLERANCE: Joints = [1e-3, 1e-3, 5e-3, 5e-3];
 
 /// How a transition was found.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

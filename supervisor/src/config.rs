@@ -1,0 +1,769 @@
+//! The cell config: one TOML file per cell (`cells/sim.toml` is the default).
+//!
+//! It names the domain, the clock, the processes to run and how to restart them, the devices and
+//! the backend that serves each, the batch and the quality thresholds. Unknown keys and bad
+//! values are refused with the key named and the values allowed; relative paths are taken from
+//! the config file's folder. [`CellConfig::load`] also checks every file the config points at
+//! (the simulator's object, the services' own configs), so `sandcell config check` finds what
+//! `sandcell run` would trip on.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use sandcell_ipc::Domain;
+use sandcell_ipc::runtime::ClockMode;
+use serde::Deserialize;
+
+/// The services built into the `sandcell` binary, as `builtin = "…"` names them.
+pub const BUILTINS: &[&str] = &["sim", "modeler", "planner", "controller", "inspector"];
+
+/// The roles the job needs a service for.
+pub const REQUIRED_ROLES: &[&str] = &["modeler", "planner", "controller", "inspector"];
+
+/// A cell config.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct CellConfig {
+    /// The iceoryx2 domain (`$SANDCELL_DOMAIN` overrides it).
+    #[serde(default = "default_domain")]
+    pub domain: String,
+    /// The iceoryx2 root directory (`$SANDCELL_IPC_ROOT` overrides it); iceoryx2's default if
+    /// not given.
+    #[serde(default)]
+    pub ipc_root: Option<PathBuf>,
+    /// `lockstep` (the simulator waits for every command; as fast as the machine allows) or
+    /// `realtime` (1 kHz wall clock).
+    #[serde(default)]
+    pub clock: Clock,
+    /// Where the journal and the services' logs go.
+    #[serde(default = "default_state_dir")]
+    pub state_dir: PathBuf,
+    /// The batch.
+    pub batch: BatchConfig,
+    /// The pass thresholds of the inspection.
+    #[serde(default)]
+    pub quality: QualityConfig,
+    /// The devices and their backends.
+    pub devices: Devices,
+    /// The processes of the cell, by name.
+    pub services: BTreeMap<String, ServiceConfig>,
+    /// The folder relative paths are taken from (the config file's).
+    #[serde(skip)]
+    pub base_dir: PathBuf,
+}
+
+fn default_domain() -> String {
+    sandcell_ipc::domain::DEFAULT_DOMAIN.to_owned()
+}
+
+fn default_state_dir() -> PathBuf {
+    PathBuf::from("state")
+}
+
+/// The clock mode of the cell.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Clock {
+    /// The simulator steps when the controller has answered.
+    #[default]
+    Lockstep,
+    /// 1 kHz wall clock.
+    Realtime,
+}
+
+impl Clock {
+    /// The runtime's clock mode.
+    pub fn mode(self) -> ClockMode {
+        match self {
+            Self::Lockstep => ClockMode::Lockstep,
+            Self::Realtime => ClockMode::Realtime,
+        }
+    }
+
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        self.mode().name()
+    }
+}
+
+/// The batch to sand.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct BatchConfig {
+    /// Number of objects.
+    pub objects: u32,
+    /// The object the simulator mounts (a half-space TOML or convex PLY file); needed when the
+    /// robot's backend is `sim`.
+    #[serde(default)]
+    pub object_file: Option<PathBuf>,
+}
+
+/// When a face passes inspection (CELL.md §6), and how often it is sanded at most.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
+pub struct QualityConfig {
+    /// The overexposed (glossy coat) fraction of the face must be below this, 0..1.
+    pub max_overexposed_fraction: f64,
+    /// The surface must have moved inwards by at least this, mm.
+    pub min_displacement_mm: f64,
+    /// Sanding attempts per face before it is marked for rework.
+    pub max_attempts: u32,
+}
+
+impl Default for QualityConfig {
+    fn default() -> Self {
+        Self { max_overexposed_fraction: 0.02, min_displacement_mm: 0.15, max_attempts: 3 }
+    }
+}
+
+/// The devices of the cell.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct Devices {
+    /// The robot drives and the fixture.
+    pub robot: DeviceConfig,
+    /// The force/torque sensor.
+    pub sensor: DeviceConfig,
+    /// The scanner.
+    pub scanner: DeviceConfig,
+}
+
+impl Devices {
+    /// The devices with their config keys.
+    pub fn all(&self) -> [(&'static str, &DeviceConfig); 3] {
+        [("robot", &self.robot), ("sensor", &self.sensor), ("scanner", &self.scanner)]
+    }
+}
+
+/// One device: which backend serves it, and the backend's settings.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct DeviceConfig {
+    /// `sim` (the simulator, served by the service whose role is `sim`), `netft` (sensor),
+    /// `files` (scanner).
+    pub backend: Backend,
+    /// The backend's settings.
+    #[serde(default)]
+    pub settings: toml::Table,
+}
+
+/// What serves a device.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Backend {
+    /// The simulator.
+    Sim,
+    /// An ATI Net F/T sensor over UDP.
+    Netft,
+    /// Scans replayed from PCD/PLY files.
+    Files,
+}
+
+impl Backend {
+    /// The name in the config.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Sim => "sim",
+            Self::Netft => "netft",
+            Self::Files => "files",
+        }
+    }
+
+    /// The backend of this name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Self::Sim, Self::Netft, Self::Files].into_iter().find(|b| b.name() == name)
+    }
+}
+
+/// When a process is restarted.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// Never: a process that ends stays ended (a failure faults the cell).
+    Never,
+    /// When it fails: exits with an error, is killed by a signal, hangs, or its node dies.
+    #[default]
+    OnFailure,
+    /// Whenever it ends, even cleanly.
+    Always,
+}
+
+/// One process of the cell.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub struct ServiceConfig {
+    /// A service of the `sandcell` binary (one of [`BUILTINS`]); or give `command`.
+    #[serde(default)]
+    pub builtin: Option<String>,
+    /// Any other program (a path, or a name looked up on `PATH`).
+    #[serde(default)]
+    pub command: Option<PathBuf>,
+    /// What the process does for the job (a builtin's name by default); external commands
+    /// without a role are auxiliary processes that are only kept running.
+    #[serde(default)]
+    pub role: Option<String>,
+    /// Arguments after the builtin's own (clock, object, config) or the command.
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// The service's own config file (builtins: passed as `--config`).
+    #[serde(default)]
+    pub config: Option<PathBuf>,
+    /// Extra environment variables.
+    #[serde(default)]
+    pub env: BTreeMap<String, String>,
+    /// When to restart it.
+    #[serde(default)]
+    pub restart: RestartPolicy,
+    /// Restarts allowed within `restart-window-s`; one more faults the cell.
+    #[serde(default = "defaults::max_restarts")]
+    pub max_restarts: u32,
+    /// The window the restart budget counts in, s.
+    #[serde(default = "defaults::restart_window_s")]
+    pub restart_window_s: f64,
+    /// Wait before the first restart, ms; doubled for every further restart in the window.
+    #[serde(default = "defaults::backoff_initial_ms")]
+    pub backoff_initial_ms: u64,
+    /// Longest wait before a restart, ms.
+    #[serde(default = "defaults::backoff_max_ms")]
+    pub backoff_max_ms: u64,
+    /// Time to report ready after start, s.
+    #[serde(default = "defaults::ready_timeout_s")]
+    pub ready_timeout_s: f64,
+    /// A process whose newest heartbeat is older than this is hung, ms.
+    #[serde(default = "defaults::heartbeat_timeout_ms")]
+    pub heartbeat_timeout_ms: u64,
+    /// The same while its newest heartbeat says it is busy with a request, s.
+    #[serde(default = "defaults::busy_timeout_s")]
+    pub busy_timeout_s: f64,
+    /// Time between SIGTERM and SIGKILL when stopping it, ms.
+    #[serde(default = "defaults::stop_grace_ms")]
+    pub stop_grace_ms: u64,
+}
+
+mod defaults {
+    pub fn max_restarts() -> u32 {
+        5
+    }
+    pub fn restart_window_s() -> f64 {
+        300.0
+    }
+    pub fn backoff_initial_ms() -> u64 {
+        200
+    }
+    pub fn backoff_max_ms() -> u64 {
+        5_000
+    }
+    pub fn ready_timeout_s() -> f64 {
+        30.0
+    }
+    pub fn heartbeat_timeout_ms() -> u64 {
+        1_000
+    }
+    pub fn busy_timeout_s() -> f64 {
+        300.0
+    }
+    pub fn stop_grace_ms() -> u64 {
+        2_000
+    }
+}
+
+impl ServiceConfig {
+    /// A service running `builtin` with every other setting at its default.
+    pub fn builtin(name: &str) -> Self {
+        Self {
+            builtin: Some(name.to_owned()),
+            command: None,
+            role: None,
+            args: Vec::new(),
+            config: None,
+            env: BTreeMap::new(),
+            restart: RestartPolicy::OnFailure,
+            max_restarts: defaults::max_restarts(),
+            restart_window_s: defaults::restart_window_s(),
+            backoff_initial_ms: defaults::backoff_initial_ms(),
+            backoff_max_ms: defaults::backoff_max_ms(),
+            ready_timeout_s: defaults::ready_timeout_s(),
+            heartbeat_timeout_ms: defaults::heartbeat_timeout_ms(),
+            busy_timeout_s: defaults::busy_timeout_s(),
+            stop_grace_ms: defaults::stop_grace_ms(),
+        }
+    }
+
+    /// The service's role: its `role`, else its builtin's name.
+    pub fn role(&self) -> Option<&str> {
+        self.role.as_deref().or(self.builtin.as_deref())
+    }
+
+    /// The restart window.
+    pub fn restart_window(&self) -> Duration {
+        Duration::from_secs_f64(self.restart_window_s)
+    }
+
+    /// Time to report ready.
+    pub fn ready_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.ready_timeout_s)
+    }
+
+    /// Heartbeat deadline while ready.
+    pub fn heartbeat_timeout(&self) -> Duration {
+        Duration::from_millis(self.heartbeat_timeout_ms)
+    }
+
+    /// Heartbeat deadline while busy.
+    pub fn busy_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.busy_timeout_s)
+    }
+
+    /// SIGTERM → SIGKILL grace.
+    pub fn stop_grace(&self) -> Duration {
+        Duration::from_millis(self.stop_grace_ms)
+    }
+}
+
+/// A cell config cannot be used; the message names the file, the key and what to do.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file cannot be read.
+    #[error("cannot read the cell config {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Not valid TOML, an unknown key, or a value of the wrong type (toml names the key, the
+    /// line and the values allowed).
+    #[error("the cell config {path} is invalid: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// toml's message.
+        message: String,
+    },
+    /// A value is out of range or inconsistent with another.
+    #[error("the cell config {path}: {key}: {message}")]
+    Value {
+        /// The file.
+        path: PathBuf,
+        /// The key.
+        key: String,
+        /// What is wrong and what is allowed.
+        message: String,
+    },
+}
+
+impl CellConfig {
+    /// Reads and checks a cell config and every file it points at.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
+        let base_dir = path.parent().map_or_else(|| PathBuf::from("."), Path::to_owned);
+        let base_dir = if base_dir.as_os_str().is_empty() { PathBuf::from(".") } else { base_dir };
+        Self::parse(&text, &base_dir)
+            .map_err(|e| e.in_file(path))
+            .and_then(|config| config.check().map(|()| config).map_err(|e| e.in_file(path)))
+    }
+
+    /// Parses a config whose relative paths are taken from `base_dir`, without checking values.
+    pub fn parse(text: &str, base_dir: &Path) -> Result<Self, ConfigError> {
+        let mut config: Self = toml::from_str(text)
+            .map_err(|e| ConfigError::Parse { path: PathBuf::new(), message: e.to_string() })?;
+        config.base_dir = base_dir.to_owned();
+        Ok(config)
+    }
+
+    /// A path of the config, resolved against the config file's folder.
+    pub fn resolve(&self, path: &Path) -> PathBuf {
+        if path.is_absolute() { path.to_owned() } else { self.base_dir.join(path) }
+    }
+
+    /// The domain in effect: `$SANDCELL_DOMAIN` and `$SANDCELL_IPC_ROOT` over the config's.
+    pub fn domain(&self) -> Result<Domain, sandcell_ipc::domain::DomainError> {
+        let name =
+            std::env::var(sandcell_ipc::domain::DOMAIN_ENV).unwrap_or_else(|_| self.domain.clone());
+        let domain = Domain::new(&name)?;
+        match std::env::var(sandcell_ipc::domain::IPC_ROOT_ENV) {
+            Ok(root) if !root.is_empty() => domain.with_root(root),
+            _ => match &self.ipc_root {
+                Some(root) => domain.with_root(self.resolve(root)),
+                None => Ok(domain),
+            },
+        }
+    }
+
+    /// The folder of the journal and the logs.
+    pub fn state_dir(&self) -> PathBuf {
+        self.resolve(&self.state_dir)
+    }
+
+    /// The name of the service with `role`.
+    pub fn service_with_role(&self, role: &str) -> Option<&str> {
+        self.services.iter().find(|(_, s)| s.role() == Some(role)).map(|(name, _)| name.as_str())
+    }
+
+    /// Checks ranges, consistency, and every file the config points at.
+    pub fn check(&self) -> Result<(), ConfigError> {
+        let bad = |key: &str, message: String| {
+            Err(ConfigError::Value { path: PathBuf::new(), key: key.to_owned(), message })
+        };
+        if let Err(e) = Domain::new(&self.domain) {
+            return bad("domain", e.to_string());
+        }
+        if !(1..=10_000).contains(&self.batch.objects) {
+            return bad("batch.objects", format!("{}: give 1 to 10000", self.batch.objects));
+        }
+        let q = &self.quality;
+        if !(q.max_overexposed_fraction.is_finite()
+            && (0.0..=1.0).contains(&q.max_overexposed_fraction))
+        {
+            return bad(
+                "quality.max-overexposed-fraction",
+                format!("{}: give a fraction from 0 to 1", q.max_overexposed_fraction),
+            );
+        }
+        if !(q.min_displacement_mm.is_finite() && (0.0..=5.0).contains(&q.min_displacement_mm)) {
+            return bad(
+                "quality.min-displacement-mm",
+                format!("{}: give 0 to 5 mm", q.min_displacement_mm),
+            );
+        }
+        if !(1..=20).contains(&q.max_attempts) {
+            return bad("quality.max-attempts", format!("{}: give 1 to 20", q.max_attempts));
+        }
+        if self.services.len() > sandcell_ipc::msg::MAX_SERVICES {
+            return bad(
+                "services",
+                format!(
+                    "{} services: a cell runs at most {}",
+                    self.services.len(),
+                    sandcell_ipc::msg::MAX_SERVICES
+                ),
+            );
+        }
+        for (name, service) in &self.services {
+            self.check_service(name, service)?;
+        }
+        for role in REQUIRED_ROLES {
+            if self.service_with_role(role).is_none() {
+                return bad(
+                    "services",
+                    format!(
+                        "no service has the role {role:?}: add [services.{role}] with \
+                         builtin = \"{role}\""
+                    ),
+                );
+            }
+        }
+        for (device, config) in self.devices.all() {
+            let key = format!("devices.{device}.backend");
+            let allowed = match device {
+                "sensor" => "sim or netft",
+                "scanner" => "sim or files",
+                _ => "sim",
+            };
+            match (device, config.backend) {
+                (_, Backend::Sim) => {
+                    if self.service_with_role("sim").is_none() {
+                        return bad(
+                            &key,
+                            "\"sim\" needs the simulator: add [services.sim] with builtin = \"sim\""
+                                .to_owned(),
+                        );
+                    }
+                    if !config.settings.is_empty() {
+                        return bad(
+                            &format!("devices.{device}.settings"),
+                            "the sim backend takes no settings: give them in the simulator's \
+                             own config (services.sim.config)"
+                                .to_owned(),
+                        );
+                    }
+                }
+                ("sensor", Backend::Netft) | ("scanner", Backend::Files) => {
+                    return bad(
+                        &key,
+                        format!(
+                            "{:?}: the {} driver is not part of this build; use \"sim\"",
+                            config.backend.name(),
+                            config.backend.name()
+                        ),
+                    );
+                }
+                (_, backend) => {
+                    return bad(
+                        &key,
+                        format!("{:?} cannot serve the {device}: use {allowed}", backend.name()),
+                    );
+                }
+            }
+        }
+        if self.devices.robot.backend == Backend::Sim {
+            let Some(object) = &self.batch.object_file else {
+                return bad(
+                    "batch.object-file",
+                    "missing: the simulated robot needs the object it holds (for example \
+                     \"../objects/watch_box.toml\")"
+                        .to_owned(),
+                );
+            };
+            let path = self.resolve(object);
+            if let Err(e) = sandcell_sim::object::Object::load(&path) {
+                return bad("batch.object-file", e.to_string());
+            }
+        }
+        Ok(())
+    }
+
+    fn check_service(&self, name: &str, service: &ServiceConfig) -> Result<(), ConfigError> {
+        let key = |k: &str| format!("services.{name}.{k}");
+        let bad = |k: &str, message: String| {
+            Err(ConfigError::Value { path: PathBuf::new(), key: key(k), message })
+        };
+        let valid_name = !name.is_empty()
+            && name.len() <= 32
+            && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+        if !valid_name {
+            return Err(ConfigError::Value {
+                path: PathBuf::new(),
+                key: format!("services.{name}"),
+                message: "a service name has 1 to 32 characters from A-Z, a-z, 0-9, '-', '_'"
+                    .to_owned(),
+            });
+        }
+        match (&service.builtin, &service.command) {
+            (Some(builtin), None) => {
+                if !BUILTINS.contains(&builtin.as_str()) {
+                    return bad(
+                        "builtin",
+                        format!(
+                            "{builtin:?} is not a builtin service: use one of {}",
+                            BUILTINS.join(", ")
+                        ),
+                    );
+                }
+                if let Some(role) = &service.role
+                    && role != builtin
+                {
+                    return bad(
+                        "role",
+                        format!("{role:?}: a builtin's role is its name, {builtin:?}"),
+                    );
+                }
+            }
+            (None, Some(_)) => {}
+            (Some(_), Some(_)) => {
+                return bad("builtin", "give either builtin or command, not both".to_owned());
+            }
+            (None, None) => {
+                return bad(
+                    "builtin",
+                    format!("missing: give builtin (one of {}) or command", BUILTINS.join(", ")),
+                );
+            }
+        }
+        if let Some(role) = &service.role
+            && !BUILTINS.contains(&role.as_str())
+        {
+            return bad("role", format!("{role:?}: use one of {}", BUILTINS.join(", ")));
+        }
+        if let Some(role) = service.role()
+            && self.services.iter().filter(|(_, s)| s.role() == Some(role)).count() > 1
+        {
+            return bad("role", format!("two services have the role {role:?}: give it to one"));
+        }
+        let positive = [
+            ("restart-window-s", service.restart_window_s),
+            ("ready-timeout-s", service.ready_timeout_s),
+            ("busy-timeout-s", service.busy_timeout_s),
+        ];
+        for (k, value) in positive {
+            if !(value.is_finite() && value > 0.0 && value <= 86_400.0) {
+                return bad(k, format!("{value}: give a positive number of seconds up to a day"));
+            }
+        }
+        if service.heartbeat_timeout_ms < 200 {
+            return bad(
+                "heartbeat-timeout-ms",
+                format!(
+                    "{}: services beat every 100 ms, give at least 200",
+                    service.heartbeat_timeout_ms
+                ),
+            );
+        }
+        if service.backoff_initial_ms == 0 || service.backoff_max_ms < service.backoff_initial_ms {
+            return bad(
+                "backoff-initial-ms",
+                format!(
+                    "{} (max {}): give 1 ms or more, and backoff-max-ms at least as much",
+                    service.backoff_initial_ms, service.backoff_max_ms
+                ),
+            );
+        }
+        if let Some(file) = &service.config {
+            let path = self.resolve(file);
+            let checked = match service.builtin.as_deref() {
+                Some("sim") => {
+                    sandcell_sim::SimConfig::load(&path).map(drop).map_err(|e| e.to_string())
+                }
+                Some("planner") => sandcell_planner::config::PlannerConfig::load(&path)
+                    .map(drop)
+                    .map_err(|e| e.to_string()),
+                Some("controller") => sandcell_controller::service::load_config(&path)
+                    .map_err(|e| e.to_string())
+                    .and_then(|params| {
+                        sandcell_controller::executor::Executor::new(
+                            &sandcell_cell::CellGeometry::default(),
+                            &params,
+                        )
+                        .map(drop)
+                        .map_err(|e| format!("{}: {e}", path.display()))
+                    }),
+                Some(other) => Err(format!("the {other} service has no config file")),
+                None => std::fs::metadata(&path)
+                    .map(drop)
+                    .map_err(|e| format!("{}: {e}", path.display())),
+            };
+            if let Err(message) = checked {
+                return bad("config", message);
+            }
+        }
+        Ok(())
+    }
+}
+
+impl ConfigError {
+    fn in_file(self, file: &Path) -> Self {
+        match self {
+            Self::Parse { message, .. } => Self::Parse { path: file.to_owned(), message },
+            Self::Value { key, message, .. } => Self::Value { path: file.to_owned(), key, message },
+            other => other,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = r#"
+        [batch]
+        objects = 2
+        object-file = "../objects/watch_box.toml"
+        [devices.robot]
+        backend = "sim"
+        [devices.sensor]
+        backend = "sim"
+        [devices.scanner]
+        backend = "sim"
+        [services.sim]
+        builtin = "sim"
+        [services.modeler]
+        builtin = "modeler"
+        [services.planner]
+        builtin = "planner"
+        [services.controller]
+        builtin = "controller"
+        [services.inspector]
+        builtin = "inspector"
+    "#;
+
+    fn base() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../cells")
+    }
+
+    /// The minimal config with its lines unindented.
+    fn minimal() -> String {
+        MINIMAL.lines().map(str::trim).collect::<Vec<_>>().join("\n")
+    }
+
+    fn check(text: &str) -> Result<CellConfig, String> {
+        let config = CellConfig::parse(text, &base()).map_err(|e| e.to_string())?;
+        config.check().map_err(|e| e.to_string())?;
+        Ok(config)
+    }
+
+    #[test]
+    fn a_minimal_config_takes_the_defaults() {
+        let config = check(&minimal()).unwrap();
+        assert_eq!(config.domain, "cell");
+        assert_eq!(config.clock, Clock::Lockstep);
+        assert_eq!(config.quality, QualityConfig::default());
+        assert_eq!(config.services["planner"].restart, RestartPolicy::OnFailure);
+        assert_eq!(config.service_with_role("controller"), Some("controller"));
+    }
+
+    #[test]
+    fn the_shipped_cell_configs_pass_the_check() {
+        for entry in std::fs::read_dir(base()).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                CellConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            }
+        }
+    }
+
+    #[test]
+    fn bad_configs_are_refused_with_the_key_named() {
+        let cases: &[(&str, &str, &[&str])] = &[
+            (
+                "[batch]\nobjects = 2",
+                "[batch]\nobjects = 2\ncolour = 1",
+                &["unknown field `colour`", "objects", "object-file"],
+            ),
+            ("objects = 2", "objects = \"two\"", &["objects", "invalid type"]),
+            ("objects = 2", "objects = 0", &["batch.objects", "1 to 10000"]),
+            (
+                "builtin = \"planner\"",
+                "builtin = \"planer\"",
+                &["services.planner.builtin", "not a builtin", "planner"],
+            ),
+            ("[services.inspector]\nbuiltin = \"inspector\"", "", &["role \"inspector\""]),
+            ("watch_box.toml", "no_such_box.toml", &["batch.object-file", "no_such_box.toml"]),
+            (
+                "builtin = \"modeler\"",
+                "builtin = \"modeler\"\nrestart = \"sometimes\"",
+                &["unknown variant `sometimes`", "never", "on-failure", "always"],
+            ),
+            (
+                "[devices.sensor]\nbackend = \"sim\"",
+                "[devices.sensor]\nbackend = \"netft\"",
+                &["devices.sensor.backend", "not part of this build"],
+            ),
+            (
+                "[devices.robot]\nbackend = \"sim\"",
+                "[devices.robot]\nbackend = \"files\"",
+                &["devices.robot.backend", "use sim"],
+            ),
+            (
+                "builtin = \"controller\"",
+                "builtin = \"controller\"\nheartbeat-timeout-ms = 50",
+                &["heartbeat-timeout-ms", "at least 200"],
+            ),
+        ];
+        for (from, to, expected) in cases {
+            assert!(minimal().contains(from), "{from}");
+            let text = minimal().replacen(from, to, 1);
+            let error = check(&text).expect_err(to);
+            for part in *expected {
+                assert!(error.contains(part), "{to:?}: {error:?} lacks {part:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_missing_file_and_a_bad_service_config_are_named() {
+        let error = CellConfig::load(Path::new("/nonexistent/cell.toml")).unwrap_err().to_string();
+        assert!(error.contains("/nonexistent/cell.toml"), "{error}");
+        let text = minimal().replacen(
+            "builtin = \"planner\"",
+            "builtin = \"planner\"\nconfig = \"no-such-planner.toml\"",
+            1,
+        );
+        let error = check(&text).unwrap_err();
+        assert!(
+            error.contains("services.planner.config") && error.contains("no-such-planner.toml"),
+            "{error}"
+        );
+    }
+}

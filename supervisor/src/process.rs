@@ -1,0 +1,873 @@
+//! The process manager: starts the cell's processes, watches them, stops and restarts them.
+//!
+//! Every process runs in its own process group with a parent-death signal (SIGKILL), so none
+//! outlives a supervisor that dies, and writes its stdout and stderr to `<state-dir>/logs/
+//! <name>.log`. A process is ready when its first heartbeat says so. It is watched three ways:
+//! its exit (`waitpid`), its iceoryx2 node (a node that iceoryx2 reports dead, for example
+//! when the process that owns it is not the one started), and its heartbeat deadline (a hung
+//! loop). A hung process gets SIGTERM, and SIGKILL after its grace period. Before a process is
+//! started again, the resources of every dead node of the domain are removed, then it restarts
+//! by its policy with exponential backoff; when its budget is used up it is `failed` and the
+//! job faults with the reason.
+//!
+//! The manager runs on a thread of its own (the parent-death signal belongs to the thread that
+//! forked, so it lives as long as the supervisor); the job reads [`ServiceStatus`] snapshots
+//! and receives [`ProcessEvent`]s.
+
+use std::collections::VecDeque;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{Receiver, Sender};
+use sandcell_ipc::Domain;
+use sandcell_ipc::msg::{Health, ServiceState};
+use sandcell_ipc::runtime::create_node;
+use sandcell_ipc::services::HEARTBEAT;
+
+use crate::config::{RestartPolicy, ServiceConfig};
+
+/// How often the manager looks at its processes.
+const POLL: Duration = Duration::from_millis(10);
+/// How often it lists the domain's nodes.
+const NODE_POLL: Duration = Duration::from_millis(250);
+
+/// What to start for one service.
+#[derive(Debug, Clone)]
+pub struct ProcessSpec {
+    /// The service's name in the cell config.
+    pub name: String,
+    /// The program.
+    pub program: PathBuf,
+    /// Its arguments.
+    pub args: Vec<String>,
+    /// Environment added to the supervisor's.
+    pub env: Vec<(String, String)>,
+    /// The log file its stdout and stderr are appended to.
+    pub log: PathBuf,
+    /// Restart policy, budget and deadlines.
+    pub settings: ServiceConfig,
+}
+
+/// What happened to a process, in the order it happened.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ProcessEvent {
+    /// Started with this pid.
+    Started {
+        /// The service.
+        service: String,
+        /// Its pid.
+        pid: u32,
+    },
+    /// Its first heartbeat past `starting` arrived.
+    Ready {
+        /// The service.
+        service: String,
+    },
+    /// It is being stopped (SIGTERM sent) for `reason`.
+    Stopping {
+        /// The service.
+        service: String,
+        /// Why.
+        reason: String,
+    },
+    /// It did not end within its grace period: SIGKILL sent.
+    Killed {
+        /// The service.
+        service: String,
+    },
+    /// It ended.
+    Exited {
+        /// The service.
+        service: String,
+        /// How, in words (`exit status 0`, `signal 9 (SIGKILL)`).
+        status: String,
+        /// Whether it counts as a failure.
+        failure: bool,
+    },
+    /// Resources of dead nodes were removed.
+    Cleaned {
+        /// The service whose end led to the cleanup.
+        service: String,
+        /// The dead nodes removed (name and pid).
+        nodes: Vec<(String, i32)>,
+    },
+    /// It starts again after `after`.
+    RestartScheduled {
+        /// The service.
+        service: String,
+        /// The backoff.
+        after: Duration,
+        /// Restarts within the window, this one included.
+        in_window: u32,
+    },
+    /// Its restart budget is used up (or its policy is `never`).
+    GaveUp {
+        /// The service.
+        service: String,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// One service as the manager sees it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServiceStatus {
+    /// The service's name.
+    pub name: String,
+    /// Its health.
+    pub health: Health,
+    /// Pid of the running instance (0: none).
+    pub pid: u32,
+    /// Restarts since the cell started.
+    pub restarts: u32,
+    /// Incremented on every start: a request sent to generation g is lost if it changes.
+    pub generation: u64,
+    /// Age of its newest heartbeat.
+    pub heartbeat_age: Option<Duration>,
+    /// What its newest heartbeat said.
+    pub state: Option<ServiceState>,
+    /// Why it is degraded (from its heartbeat), failed or dead; empty otherwise.
+    pub reason: String,
+}
+
+/// The restart decision after a process ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Decision {
+    /// Start it again after the backoff.
+    Restart {
+        /// The backoff.
+        after: Duration,
+        /// Restarts within the window, this one included.
+        in_window: u32,
+    },
+    /// Leave it ended (a clean exit under `on-failure`, or a requested stop).
+    Stay,
+    /// The budget is used up, or the policy says never.
+    GiveUp(String),
+}
+
+/// A service's restart budget: at most `max_restarts` within a sliding window, with a backoff
+/// that doubles with every restart in the window.
+#[derive(Debug, Clone)]
+pub struct RestartBudget {
+    policy: RestartPolicy,
+    max_restarts: u32,
+    window: Duration,
+    initial: Duration,
+    longest: Duration,
+    recent: VecDeque<Instant>,
+}
+
+impl RestartBudget {
+    /// The budget of a service's settings.
+    pub fn new(settings: &ServiceConfig) -> Self {
+        Self {
+            policy: settings.restart,
+            max_restarts: settings.max_restarts,
+            window: settings.restart_window(),
+            initial: Duration::from_millis(settings.backoff_initial_ms),
+            longest: Duration::from_millis(settings.backoff_max_ms),
+            recent: VecDeque::new(),
+        }
+    }
+
+    /// What to do when the process ended at `now`, `failed` or cleanly.
+    pub fn decide(&mut self, now: Instant, failed: bool) -> Decision {
+        match (self.policy, failed) {
+            (RestartPolicy::Never, true) => {
+                return Decision::GiveUp("it failed and its restart policy is never".to_owned());
+            }
+            (RestartPolicy::Never | RestartPolicy::OnFailure, false) => return Decision::Stay,
+            _ => {}
+        }
+        while self.recent.front().is_some_and(|t| now.duration_since(*t) > self.window) {
+            self.recent.pop_front();
+        }
+        if self.recent.len() >= self.max_restarts as usize {
+            return Decision::GiveUp(format!(
+                "its restart budget is used up: {} restarts within {:.0} s",
+                self.recent.len(),
+                self.window.as_secs_f64()
+            ));
+        }
+        self.recent.push_back(now);
+        let n = self.recent.len() as u32;
+        let after = self.initial.saturating_mul(1 << (n - 1).min(20)).min(self.longest);
+        Decision::Restart { after, in_window: n }
+    }
+}
+
+/// Where a managed process is in its life.
+#[derive(Debug, Clone, PartialEq)]
+enum Phase {
+    /// Started, waiting for its first ready heartbeat.
+    Starting { since: Instant },
+    /// Ready.
+    Running,
+    /// SIGTERM sent; SIGKILL at `since + grace`.
+    Stopping { since: Instant, killed: bool, reason: String, restart: bool },
+    /// Ended; starts again at `at`.
+    Backoff { at: Instant },
+    /// Ended and stays so.
+    Ended,
+    /// Restart budget used up.
+    Failed { reason: String },
+}
+
+#[derive(Debug)]
+struct Managed {
+    spec: ProcessSpec,
+    budget: RestartBudget,
+    phase: Phase,
+    child: Option<Child>,
+    /// Pid of the process that heartbeats (the child, or whatever the child started).
+    beat_pid: Option<u32>,
+    last_beat: Option<(Instant, ServiceState, String)>,
+    restarts: u32,
+    generation: u64,
+}
+
+enum Request {
+    Shutdown,
+}
+
+/// The manager's handle, owned by the job.
+#[derive(Debug)]
+pub struct ProcessManager {
+    table: Arc<Mutex<Vec<ServiceStatus>>>,
+    requests: Sender<Request>,
+    events: Receiver<ProcessEvent>,
+    thread: Option<JoinHandle<()>>,
+}
+
+/// The manager could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    /// A log folder cannot be created.
+    #[error("cannot create the log folder {path}: {source}")]
+    LogDir {
+        /// The folder.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The manager's thread cannot start or open its ports.
+    #[error("cannot start the process manager: {0}")]
+    Thread(String),
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+impl ProcessManager {
+    /// Starts every process of `specs` in `domain` and watches them.
+    pub fn start(domain: &Domain, specs: Vec<ProcessSpec>) -> Result<Self, StartError> {
+        for spec in &specs {
+            if let Some(dir) = spec.log.parent() {
+                std::fs::create_dir_all(dir)
+                    .map_err(|source| StartError::LogDir { path: dir.to_owned(), source })?;
+            }
+        }
+        let table = Arc::new(Mutex::new(
+            specs
+                .iter()
+                .map(|s| ServiceStatus {
+                    name: s.name.clone(),
+                    health: Health::Stopped,
+                    pid: 0,
+                    restarts: 0,
+                    generation: 0,
+                    heartbeat_age: None,
+                    state: None,
+                    reason: String::new(),
+                })
+                .collect(),
+        ));
+        let (requests, request_rx) = crossbeam_channel::unbounded();
+        let (event_tx, events) = crossbeam_channel::unbounded();
+        let (started_tx, started_rx) = crossbeam_channel::bounded(1);
+        let thread = {
+            let table = Arc::clone(&table);
+            let domain = domain.clone();
+            std::thread::Builder::new()
+                .name("processes".into())
+                .spawn(move || {
+                    let mut watch = match Watch::new(&domain, specs, table, event_tx) {
+                        Ok(watch) => {
+                            let _ = started_tx.send(Ok(()));
+                            watch
+                        }
+                        Err(e) => {
+                            let _ = started_tx.send(Err(e));
+                            return;
+                        }
+                    };
+                    watch.run(&request_rx);
+                })
+                .map_err(|e| StartError::Thread(e.to_string()))?
+        };
+        match started_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(message)) => return Err(StartError::Thread(message)),
+            Err(_) => return Err(StartError::Thread("the manager thread ended".to_owned())),
+        }
+        Ok(Self { table, requests, events, thread: Some(thread) })
+    }
+
+    /// A snapshot of every service.
+    pub fn statuses(&self) -> Vec<ServiceStatus> {
+        lock(&self.table).clone()
+    }
+
+    /// A snapshot of one service.
+    pub fn status(&self, name: &str) -> Option<ServiceStatus> {
+        lock(&self.table).iter().find(|s| s.name == name).cloned()
+    }
+
+    /// The events that happened since the last call.
+    pub fn events(&self) -> Vec<ProcessEvent> {
+        self.events.try_iter().collect()
+    }
+
+    /// Waits up to `timeout` for the next event.
+    pub fn next_event(&self, timeout: Duration) -> Option<ProcessEvent> {
+        self.events.recv_timeout(timeout).ok()
+    }
+
+    /// Stops every process (SIGTERM, SIGKILL after each one's grace) and removes what dead
+    /// nodes left.
+    pub fn shutdown(mut self) {
+        self.stop_all();
+    }
+
+    fn stop_all(&mut self) {
+        let _ = self.requests.send(Request::Shutdown);
+        if let Some(thread) = self.thread.take()
+            && thread.join().is_err()
+        {
+            tracing::error!("the process manager thread panicked");
+        }
+    }
+}
+
+impl Drop for ProcessManager {
+    fn drop(&mut self) {
+        self.stop_all();
+    }
+}
+
+struct Watch {
+    domain: Domain,
+    managed: Vec<Managed>,
+    table: Arc<Mutex<Vec<ServiceStatus>>>,
+    events: Sender<ProcessEvent>,
+    heartbeats: sandcell_ipc::port::Receiver<sandcell_ipc::msg::Heartbeat>,
+    _node: sandcell_ipc::port::CellNode,
+    last_node_poll: Instant,
+}
+
+impl Watch {
+    fn new(
+        domain: &Domain,
+        specs: Vec<ProcessSpec>,
+        table: Arc<Mutex<Vec<ServiceStatus>>>,
+        events: Sender<ProcessEvent>,
+    ) -> Result<Self, String> {
+        let node = create_node("supervisor-watch", domain).map_err(|e| e.to_string())?;
+        let heartbeats = HEARTBEAT.receiver(&node, 256).map_err(|e| e.to_string())?;
+        let now = Instant::now();
+        let managed = specs
+            .into_iter()
+            .map(|spec| Managed {
+                budget: RestartBudget::new(&spec.settings),
+                spec,
+                phase: Phase::Backoff { at: now },
+                child: None,
+                beat_pid: None,
+                last_beat: None,
+                restarts: 0,
+                generation: 0,
+            })
+            .collect();
+        Ok(Self {
+            domain: domain.clone(),
+            managed,
+            table,
+            events,
+            heartbeats,
+            _node: node,
+            last_node_poll: now,
+        })
+    }
+
+    fn emit(&self, event: ProcessEvent) {
+        tracing::info!(?event, "process");
+        let _ = self.events.send(event);
+    }
+
+    fn run(&mut self, requests: &Receiver<Request>) {
+        let mut shutting_down = false;
+        loop {
+            if !shutting_down && matches!(requests.try_recv(), Ok(Request::Shutdown)) {
+                shutting_down = true;
+                self.begin_shutdown();
+            }
+            self.receive_heartbeats();
+            let now = Instant::now();
+            let nodes = if now.duration_since(self.last_node_poll) >= NODE_POLL {
+                self.last_node_poll = now;
+                sandcell_ipc::nodes::list(&self.domain).ok()
+            } else {
+                None
+            };
+            for i in 0..self.managed.len() {
+                self.step(i, now, nodes.as_deref(), shutting_down);
+            }
+            self.publish(now);
+            let all_ended = self.managed.iter().all(|m| {
+                m.child.is_none() && matches!(m.phase, Phase::Ended | Phase::Failed { .. })
+            });
+            if shutting_down && all_ended {
+                self.clean("the supervisor stops");
+                return;
+            }
+            if shutting_down {
+                std::thread::sleep(POLL);
+            } else if matches!(requests.recv_timeout(POLL), Ok(Request::Shutdown)) {
+                shutting_down = true;
+                self.begin_shutdown();
+            }
+        }
+    }
+
+    fn begin_shutdown(&mut self) {
+        for i in 0..self.managed.len() {
+            self.begin_stop(i, "the supervisor stops", false);
+            if self.managed[i].child.is_none() {
+                self.managed[i].phase = Phase::Ended;
+            }
+        }
+    }
+
+    fn receive_heartbeats(&mut self) {
+        loop {
+            let beat = match self.heartbeats.receive() {
+                Ok(Some(sample)) => *sample.payload(),
+                Ok(None) => break,
+                Err(error) => {
+                    tracing::warn!(%error, "heartbeat receive failed");
+                    break;
+                }
+            };
+            let Some(state) = beat.state() else { continue };
+            let now = Instant::now();
+            // A heartbeat belongs to the service whose child has its pid, or whose child
+            // started the process that sends it (an external command's wrapper).
+            let found = self.managed.iter_mut().find(|m| {
+                m.child.as_ref().is_some_and(|c| c.id() == beat.pid) || m.beat_pid == Some(beat.pid)
+            });
+            let found = match found {
+                Some(m) => Some(m),
+                None => {
+                    let group = process_group(beat.pid);
+                    self.managed
+                        .iter_mut()
+                        .find(|m| m.child.as_ref().is_some_and(|c| Some(c.id()) == group))
+                }
+            };
+            if let Some(m) = found {
+                m.beat_pid = Some(beat.pid);
+                m.last_beat = Some((now, state, beat.fault.as_str().to_owned()));
+            }
+        }
+    }
+
+    fn step(
+        &mut self,
+        i: usize,
+        now: Instant,
+        nodes: Option<&[sandcell_ipc::nodes::NodeInfo]>,
+        shutting_down: bool,
+    ) {
+        let exited = self.managed[i].child.as_mut().and_then(|c| c.try_wait().ok().flatten());
+        if let Some(status) = exited {
+            self.on_exit(i, status, now, shutting_down);
+            return;
+        }
+        let m = &self.managed[i];
+        let name = m.spec.name.clone();
+        match m.phase.clone() {
+            Phase::Starting { since } => {
+                let ready =
+                    m.last_beat.as_ref().is_some_and(|(_, s, _)| *s != ServiceState::Starting);
+                if ready {
+                    self.managed[i].phase = Phase::Running;
+                    self.emit(ProcessEvent::Ready { service: name });
+                } else if now.duration_since(since) > m.spec.settings.ready_timeout() {
+                    let reason = format!(
+                        "not ready within {:.1} s of its start",
+                        m.spec.settings.ready_timeout_s
+                    );
+                    self.begin_stop(i, &reason, true);
+                } else if let Some(reason) = self.node_dead(i, nodes) {
+                    self.kill_now(i, &reason);
+                }
+            }
+            Phase::Running => {
+                let (at, state, _) = m.last_beat.clone().expect("running has a heartbeat");
+                let deadline = if state == ServiceState::Busy {
+                    m.spec.settings.busy_timeout()
+                } else {
+                    m.spec.settings.heartbeat_timeout()
+                };
+                let age = now.duration_since(at);
+                if age > deadline {
+                    let reason = format!(
+                        "hung: no heartbeat for {} ms (deadline {} ms while {})",
+                        age.as_millis(),
+                        deadline.as_millis(),
+                        state.name()
+                    );
+                    self.begin_stop(i, &reason, true);
+                } else if let Some(reason) = self.node_dead(i, nodes) {
+                    self.kill_now(i, &reason);
+                }
+            }
+            Phase::Stopping { since, killed: false, .. }
+                if now.duration_since(since) > m.spec.settings.stop_grace() =>
+            {
+                self.signal(i, libc::SIGKILL);
+                if let Phase::Stopping { killed, .. } = &mut self.managed[i].phase {
+                    *killed = true;
+                }
+                self.emit(ProcessEvent::Killed { service: name });
+            }
+            Phase::Backoff { at } if !shutting_down && now >= at => {
+                self.spawn(i, now);
+            }
+            _ => {}
+        }
+    }
+
+    /// The reason to kill service `i` if iceoryx2 reports the node of its heartbeating process
+    /// dead.
+    fn node_dead(
+        &self,
+        i: usize,
+        nodes: Option<&[sandcell_ipc::nodes::NodeInfo]>,
+    ) -> Option<String> {
+        let pid = self.managed[i].beat_pid? as i32;
+        let nodes = nodes?;
+        let dead =
+            nodes.iter().any(|n| n.pid == pid && n.liveness == sandcell_ipc::nodes::Liveness::Dead);
+        let alive = nodes
+            .iter()
+            .any(|n| n.pid == pid && n.liveness == sandcell_ipc::nodes::Liveness::Alive);
+        (dead && !alive).then(|| format!("its iceoryx2 node (pid {pid}) is dead"))
+    }
+
+    fn signal(&self, i: usize, signal: libc::c_int) {
+        if let Some(child) = &self.managed[i].child {
+            // SAFETY: plain syscall; the child leads its own process group (see `spawn`), so
+            // this reaches it and everything it started, and nothing else.
+            unsafe {
+                libc::killpg(child.id() as libc::pid_t, signal);
+            }
+        }
+    }
+
+    fn begin_stop(&mut self, i: usize, reason: &str, restart: bool) {
+        if self.managed[i].child.is_none()
+            || matches!(self.managed[i].phase, Phase::Stopping { .. })
+        {
+            return;
+        }
+        self.signal(i, libc::SIGTERM);
+        self.managed[i].phase = Phase::Stopping {
+            since: Instant::now(),
+            killed: false,
+            reason: reason.to_owned(),
+            restart,
+        };
+        self.emit(ProcessEvent::Stopping {
+            service: self.managed[i].spec.name.clone(),
+            reason: reason.to_owned(),
+        });
+    }
+
+    fn kill_now(&mut self, i: usize, reason: &str) {
+        self.signal(i, libc::SIGKILL);
+        self.managed[i].phase = Phase::Stopping {
+            since: Instant::now(),
+            killed: true,
+            reason: reason.to_owned(),
+            restart: true,
+        };
+        self.emit(ProcessEvent::Stopping {
+            service: self.managed[i].spec.name.clone(),
+            reason: reason.to_owned(),
+        });
+        self.emit(ProcessEvent::Killed { service: self.managed[i].spec.name.clone() });
+    }
+
+    fn on_exit(&mut self, i: usize, status: ExitStatus, now: Instant, shutting_down: bool) {
+        let name = self.managed[i].spec.name.clone();
+        self.managed[i].child = None;
+        self.managed[i].beat_pid = None;
+        self.managed[i].last_beat = None;
+        let (requested_stop, stop_reason) = match &self.managed[i].phase {
+            Phase::Stopping { restart, reason, .. } => (!*restart, Some(reason.clone())),
+            _ => (false, None),
+        };
+        let failure = !requested_stop && (!status.success() || stop_reason.is_some());
+        self.emit(ProcessEvent::Exited {
+            service: name.clone(),
+            status: describe(status),
+            failure,
+        });
+        self.clean(&name);
+        if requested_stop || shutting_down {
+            self.managed[i].phase = Phase::Ended;
+            return;
+        }
+        let reason = stop_reason.unwrap_or_else(|| format!("it ended ({})", describe(status)));
+        match self.managed[i].budget.decide(now, failure) {
+            Decision::Restart { after, in_window } => {
+                self.managed[i].phase = Phase::Backoff { at: now + after };
+                self.set_reason(i, &reason);
+                self.emit(ProcessEvent::RestartScheduled { service: name, after, in_window });
+            }
+            Decision::Stay => self.managed[i].phase = Phase::Ended,
+            Decision::GiveUp(why) => {
+                let reason = format!("{reason}; {why}");
+                self.managed[i].phase = Phase::Failed { reason: reason.clone() };
+                self.emit(ProcessEvent::GaveUp { service: name, reason });
+            }
+        }
+    }
+
+    fn set_reason(&self, i: usize, reason: &str) {
+        lock(&self.table)[i].reason = reason.to_owned();
+    }
+
+    /// Removes the resources of the domain's dead nodes.
+    fn clean(&self, service: &str) {
+        match sandcell_ipc::nodes::remove_dead(&self.domain) {
+            Ok(cleanup) => {
+                for (node, why) in &cleanup.failed {
+                    tracing::warn!(
+                        node = node.name,
+                        pid = node.pid,
+                        why,
+                        "stale resources not removed"
+                    );
+                }
+                if !cleanup.removed.is_empty() {
+                    self.emit(ProcessEvent::Cleaned {
+                        service: service.to_owned(),
+                        nodes: cleanup.removed.iter().map(|n| (n.name.clone(), n.pid)).collect(),
+                    });
+                }
+            }
+            Err(error) => tracing::warn!(%error, "cannot look for dead nodes"),
+        }
+    }
+
+    fn spawn(&mut self, i: usize, now: Instant) {
+        let name = self.managed[i].spec.name.clone();
+        self.clean(&name);
+        let spec = &self.managed[i].spec;
+        let log = std::fs::OpenOptions::new().create(true).append(true).open(&spec.log);
+        let result = log.and_then(|out| {
+            let err = out.try_clone()?;
+            let mut command = Command::new(&spec.program);
+            command
+                .args(&spec.args)
+                .envs(spec.env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
+                .stdin(Stdio::null())
+                .stdout(Stdio::from(out))
+                .stderr(Stdio::from(err))
+                .process_group(0);
+            let parent = std::process::id() as libc::pid_t;
+            // SAFETY: between fork and exec only async-signal-safe calls (prctl, getppid, _exit).
+            unsafe {
+                command.pre_exec(move || {
+                    if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
+                        return Err(std::io::Error::last_os_error());
+                    }
+                    // The supervisor died between fork and prctl: do not run at all.
+                    if libc::getppid() != parent {
+                        libc::_exit(1);
+                    }
+                    Ok(())
+                });
+            }
+            command.spawn()
+        });
+        let generation = self.managed[i].generation + 1;
+        match result {
+            Ok(child) => {
+                let pid = child.id();
+                let m = &mut self.managed[i];
+                if m.generation > 0 {
+                    m.restarts += 1;
+                }
+                m.generation = generation;
+                m.child = Some(child);
+                m.phase = Phase::Starting { since: now };
+                self.emit(ProcessEvent::Started { service: name, pid });
+            }
+            Err(error) => {
+                let reason = format!(
+                    "cannot start {} ({}): {error}",
+                    self.managed[i].spec.program.display(),
+                    self.managed[i].spec.log.display()
+                );
+                self.managed[i].generation = generation;
+                match self.managed[i].budget.decide(now, true) {
+                    Decision::Restart { after, in_window } => {
+                        self.managed[i].phase = Phase::Backoff { at: now + after };
+                        self.set_reason(i, &reason);
+                        self.emit(ProcessEvent::RestartScheduled {
+                            service: name,
+                            after,
+                            in_window,
+                        });
+                    }
+                    Decision::Stay | Decision::GiveUp(_) => {
+                        self.managed[i].phase = Phase::Failed { reason: reason.clone() };
+                        self.emit(ProcessEvent::GaveUp { service: name, reason });
+                    }
+                }
+            }
+        }
+    }
+
+    fn publish(&self, now: Instant) {
+        let mut table = lock(&self.table);
+        for (m, line) in self.managed.iter().zip(table.iter_mut()) {
+            line.pid = m.child.as_ref().map_or(0, Child::id);
+            line.restarts = m.restarts;
+            line.generation = m.generation;
+            line.heartbeat_age = m.last_beat.as_ref().map(|(at, _, _)| now.duration_since(*at));
+            line.state = m.last_beat.as_ref().map(|(_, s, _)| *s);
+            line.health = match &m.phase {
+                Phase::Starting { .. } => Health::Starting,
+                Phase::Running => match m.last_beat.as_ref() {
+                    Some((_, ServiceState::Degraded, _)) => Health::Degraded,
+                    _ => Health::Healthy,
+                },
+                Phase::Stopping { restart: true, .. } => Health::Hung,
+                Phase::Stopping { restart: false, .. } | Phase::Ended => Health::Stopped,
+                Phase::Backoff { .. } if m.generation == 0 => Health::Stopped,
+                Phase::Backoff { .. } => Health::Dead,
+                Phase::Failed { .. } => Health::Failed,
+            };
+            match &m.phase {
+                Phase::Failed { reason } => line.reason.clone_from(reason),
+                Phase::Stopping { reason, restart: true, .. } => line.reason.clone_from(reason),
+                Phase::Running => {
+                    if let Some((_, ServiceState::Degraded, fault)) = &m.last_beat {
+                        line.reason.clone_from(fault);
+                    } else {
+                        line.reason.clear();
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+}
+
+/// The process group of `pid` (from /proc), if it can be read.
+fn process_group(pid: u32) -> Option<u32> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // pid (comm) state ppid pgrp …; comm may hold spaces and parentheses: split after the last ')'.
+    let rest = &stat[stat.rfind(')')? + 1..];
+    rest.split_whitespace().nth(2)?.parse().ok()
+}
+
+/// An exit status in words.
+pub fn describe(status: ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exit status {code}"),
+        (None, Some(signal)) => format!("signal {signal} ({})", signal_name(signal)),
+        _ => "unknown status".to_owned(),
+    }
+}
+
+fn signal_name(signal: i32) -> &'static str {
+    match signal {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGINT => "SIGINT",
+        libc::SIGBUS => "SIGBUS",
+        _ => "signal",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn settings(policy: RestartPolicy, max: u32) -> ServiceConfig {
+        ServiceConfig {
+            restart: policy,
+            max_restarts: max,
+            restart_window_s: 10.0,
+            backoff_initial_ms: 100,
+            backoff_max_ms: 1_000,
+            ..ServiceConfig::builtin("planner")
+        }
+    }
+
+    #[test]
+    fn the_backoff_doubles_up_to_its_cap_and_the_budget_runs_out_in_the_window() {
+        let mut budget = RestartBudget::new(&settings(RestartPolicy::OnFailure, 5));
+        let t0 = Instant::now();
+        let waits: Vec<_> = (0..5)
+            .map(|k| match budget.decide(t0 + Duration::from_secs(k), true) {
+                Decision::Restart { after, .. } => after.as_millis(),
+                other => panic!("{other:?}"),
+            })
+            .collect();
+        assert_eq!(waits, [100, 200, 400, 800, 1000]);
+        let Decision::GiveUp(why) = budget.decide(t0 + Duration::from_secs(5), true) else {
+            panic!("the sixth restart within 10 s must give up");
+        };
+        assert!(why.contains("5 restarts within 10 s"), "{why}");
+        // Restarts older than the window no longer count: the budget is back.
+        assert_eq!(
+            budget.decide(t0 + Duration::from_secs(13), true),
+            Decision::Restart { after: Duration::from_millis(400), in_window: 3 }
+        );
+    }
+
+    #[test]
+    fn the_policies_decide_clean_exits_and_failures() {
+        let now = Instant::now();
+        let mut never = RestartBudget::new(&settings(RestartPolicy::Never, 5));
+        assert_eq!(never.decide(now, false), Decision::Stay);
+        assert!(matches!(never.decide(now, true), Decision::GiveUp(_)));
+        let mut on_failure = RestartBudget::new(&settings(RestartPolicy::OnFailure, 5));
+        assert_eq!(on_failure.decide(now, false), Decision::Stay);
+        assert!(matches!(on_failure.decide(now, true), Decision::Restart { .. }));
+        let mut always = RestartBudget::new(&settings(RestartPolicy::Always, 5));
+        assert!(matches!(always.decide(now, false), Decision::Restart { .. }));
+    }
+
+    #[test]
+    fn exit_statuses_are_described_in_words() {
+        assert_eq!(describe(ExitStatus::from_raw(0)), "exit status 0");
+        assert_eq!(describe(ExitStatus::from_raw(3 << 8)), "exit status 3");
+        assert_eq!(describe(ExitStatus::from_raw(9)), "signal 9 (SIGKILL)");
+        assert_eq!(process_group(std::process::id()), Some(unsafe { libc::getpgrp() } as u32));
+    }
+}
