@@ -455,6 +455,7 @@ impl Executor {
                 }
             }
         };
+        self.law.set_learning(phase != Phase::Hold);
         let out = self.law.step(&q, &qd, &tau_e, &setpoint, dt_s);
         let effort = Vector4::from(limits.effort);
         let u = out.u.zip_map(&effort, |u, e| u.clamp(-e, e));

@@ -156,6 +156,8 @@ pub struct AdaptiveImpedance {
     force_filter: Vector4<f64>,
     last_pinv: Option<Matrix4<f64>>,
     joint_scale: Vector4<f64>,
+    effort: Vector4<f64>,
+    learning: bool,
 }
 
 /// The law cannot be set up.
@@ -191,7 +193,17 @@ impl AdaptiveImpedance {
             force_filter: Vector4::zeros(),
             last_pinv: None,
             joint_scale: Vector4::new(1.0, 1.0, r1, r2),
+            effort: Vector4::from(geometry.limits.effort),
+            learning: true,
         })
+    }
+
+    /// Whether eq. 20 runs (it does unless switched off here). The executor switches it off
+    /// while the robot holds still: without motion the network has nothing to learn, and
+    /// integrating the sensor's noise and the switching term for as long as the robot waits
+    /// drifts the weights, which then bias the first motion after the wait.
+    pub fn set_learning(&mut self, on: bool) {
+        self.learning = on;
     }
 
     /// The task map in use.
@@ -246,8 +258,18 @@ impl AdaptiveImpedance {
         let k_z = self.joint_scale.map(|r| self.params.k_z * r * r);
         let k_g = self.joint_scale.map(|r| self.params.k_g * r);
         let u = -k_z.component_mul(&z_q) + learned - k_g.component_mul(&switching) - tau_e;
-        if self.params.adapt {
-            self.rbf.update(&theta, &z_q, dt);
+        if self.params.adapt && self.learning {
+            // Conditional integration (anti-windup): a joint whose drive is at its effort limit
+            // does not learn further in the direction that would push it deeper into the
+            // limit. Eq. 20's update changes row j's output by −L_j·z_j·|θ|²·dt; the drive
+            // cannot deliver more, so learning on would only wind the weights up until the
+            // robot jerks when the limit is left.
+            let frozen: [bool; 4] = core::array::from_fn(|j| {
+                let saturated_high = u[j] >= self.effort[j] && z_q[j] < 0.0;
+                let saturated_low = u[j] <= -self.effort[j] && z_q[j] > 0.0;
+                saturated_high || saturated_low
+            });
+            self.rbf.update(&theta, &z_q, dt, &frozen);
         }
         Output { u, z_q, qd_r, x, force, force_error }
     }

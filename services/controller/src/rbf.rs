@@ -131,9 +131,16 @@ impl Rbf {
         Vector4::new(out[0], out[1], out[2], out[3])
     }
 
-    /// One step of eq. 20, `Ŵ_jᵀ += −L_j θ z_qj · dt`, then the projection onto the bound.
-    pub fn update(&mut self, theta: &DVector<f64>, z_q: &Vector4<f64>, dt: f64) {
-        for j in 0..4 {
+    /// One step of eq. 20, `Ŵ_jᵀ += −L_j θ z_qj · dt`, then the projection onto the bound; rows
+    /// marked `frozen` keep their weights.
+    pub fn update(
+        &mut self,
+        theta: &DVector<f64>,
+        z_q: &Vector4<f64>,
+        dt: f64,
+        frozen: &[bool; 4],
+    ) {
+        for j in (0..4).filter(|j| !frozen[*j]) {
             let rate = self.params.learning[j] * z_q[j] * dt;
             let mut row = self.weights.row_mut(j);
             row -= theta.transpose() * rate;
@@ -164,10 +171,10 @@ mod tests {
         assert_eq!(theta.len(), 48 + 16 + 1);
         assert!(theta.iter().all(|a| (-100.0..=100.0).contains(a)));
         // z_q > 0 (faster than the reference): the learned torque drops.
-        net.update(&theta, &Vector4::new(0.01, 0.0, 0.0, 0.0), 1e-3);
+        net.update(&theta, &Vector4::new(0.01, 0.0, 0.0, 0.0), 1e-3, &[false; 4]);
         assert!(net.output(&theta)[0] < 0.0);
         for _ in 0..100_000 {
-            net.update(&theta, &Vector4::new(1.0, 0.0, 0.0, 0.0), 1e-3);
+            net.update(&theta, &Vector4::new(1.0, 0.0, 0.0, 0.0), 1e-3, &[false; 4]);
         }
         assert!(net.weights().row(0).norm() <= 400.0 + 1e-9);
     }

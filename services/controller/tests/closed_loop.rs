@@ -197,7 +197,9 @@ fn sanding_the_top_face_holds_25_n_through_the_feed_profile() {
     );
     assert!(worst < 1.0, "force error up to {worst} N after 2 s");
     assert!(rms < 0.5, "RMS {rms} N");
-    assert!(z_late < 0.5 * z_early, "‖z_q‖ decays: {z_early} → {z_late}");
+    // The network learns: ‖z_q‖ falls while the contact goes on (with conditional integration
+    // the first half second no longer winds up, so it starts lower than it did without).
+    assert!(z_late < 0.7 * z_early, "‖z_q‖ decays: {z_early} → {z_late}");
 }
 
 #[test]

@@ -233,3 +233,63 @@ fn a_stalled_wrench_in_contact_stops_the_robot_within_5_ms_and_it_leaves_the_bel
     assert_eq!(cell.exec.stopped(), sandcell_controller::executor::stop::STALE_WRENCH);
     assert_eq!(cell.world.contact().normal_force_n, 0.0, "off the belt");
 }
+
+/// The cell's sequence: the scan set's moves, a long wait at rest (the model is built, the job
+/// planned), then every face in the planned order.
+#[test]
+fn after_the_scan_and_a_long_wait_every_face_of_the_watch_box_is_sanded_in_order() {
+    let mut cell = Cell::new();
+    let order = cell.plan.order().order.clone();
+    let mut id = 1;
+    let mut lines = Vec::new();
+    let config = PlannerConfig::default();
+    for view in 0..=sandcell_cell::SCAN_TURNS {
+        let start = cell.world.joint_state().q;
+        let segment = sandcell_planner::job::scan_view_segment(&config, &start, view).unwrap();
+        cell.exec.execute(cell.segment(id, &segment)).unwrap();
+        id += 1;
+        assert_eq!(cell.run(30_000, |_| {}).ending, Ending::Completed, "scan view {view}");
+    }
+    // 30 s holding still: without motion the network must not drift.
+    for _ in 0..30_000 {
+        let (command, report) = cell.step();
+        assert!(report.is_none() && command.torque.is_some(), "{command:?}");
+    }
+    for &i in &order {
+        let face = cell.plan.faces()[i].face_id;
+        let start = cell.world.joint_state().q;
+        let to_station = cell.plan.to_scan_station(&start, Some(face)).unwrap();
+        cell.exec.execute(cell.segment(id, &to_station)).unwrap();
+        id += 1;
+        assert_eq!(cell.run(30_000, |_| {}).ending, Ending::Completed, "face {face}: to station");
+        let mut peak: f64 = 0.0;
+        let mut sand = None;
+        {
+            let start = cell.world.joint_state().q;
+            let planned = cell.plan.sanding_segments(&start, face).unwrap();
+            for p in &planned {
+                cell.exec.execute(cell.segment(id, p)).unwrap();
+                id += 1;
+                let report =
+                    cell.run(60_000, |world| peak = peak.max(world.contact().normal_force_n));
+                assert_eq!(
+                    report.ending,
+                    Ending::Completed,
+                    "face {face} {:?}: {report:?}",
+                    p.kind
+                );
+                if p.kind == sandcell_planner::job::SegmentKind::Sand {
+                    sand = Some(report);
+                }
+            }
+        }
+        let sand = sand.unwrap();
+        lines.push(format!(
+            "face {face:>2}: {:.2} ± {:.2} N, peak {peak:.1} N",
+            sand.force_mean_n, sand.force_std_n
+        ));
+        assert!((sand.force_mean_n + 25.0).abs() < 1.0, "face {face}: {sand:?}");
+        assert!(peak < 60.0, "face {face}: peak {peak} N");
+    }
+    println!("{}", lines.join("\n"));
+}
