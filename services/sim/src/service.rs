@@ -217,8 +217,11 @@ fn publish(
     state.stamp.cell_time_ns = cell_time_ns;
     let mut sample = world.wrench();
     sample.stamp.cell_time_ns = cell_time_ns;
-    joint_state.send(state)?;
+    // The wrench first: a controller woken by the joint state then finds the same tick's
+    // wrench (a controller that took the previous tick's would close its force loop with a
+    // tick of delay, and in lockstep its run would depend on the scheduler).
     wrench.send(sample)?;
+    joint_state.send(state)?;
     Ok(())
 }
 
