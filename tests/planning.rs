@@ -340,3 +340,31 @@ fn the_moves_through_the_scan_views_are_free_for_the_watch_box_and_need_no_model
     let error = scan_view_segment(&config, &q, views.len()).unwrap_err();
     assert!(error.to_string().contains("scan view 9 does not exist"), "{error}");
 }
+
+#[test]
+fn a_robot_stopped_in_contact_first_leaves_the_belt_along_minus_x() {
+    let object = watch_box();
+    let geometry = CellGeometry::default();
+    let config = PlannerConfig::default();
+    let start = geometry.scan_views(sandcell_cell::SCAN_TURNS)[0];
+    let plan = JobPlan::new(&config, &object.vertices, faces(&object), &start).unwrap();
+    let checker = Checker::new(&geometry, &object);
+    for (i, face) in plan.faces().iter().enumerate() {
+        // Pressed 1 mm into the belt, as a safe stop during sanding leaves it.
+        let mut pressed = plan.poses()[i].contact;
+        pressed[0] += 0.001;
+        let segment = plan.to_scan_station(&pressed, Some(face.face_id)).unwrap();
+        let poses: Vec<Joints> = segment.samples.iter().map(|s| s.q).collect();
+        assert_eq!(poses[0], pressed);
+        // The first leg moves x alone, backwards.
+        let first_turn = poses.iter().position(|q| q[1..] != pressed[1..]).unwrap();
+        assert!(poses[first_turn - 1][0] < pressed[0] - 0.01, "face {}", face.face_id);
+        for (k, pose) in
+            densified(&poses, plan.collision_model().reach_m(), 0.0005).iter().enumerate()
+        {
+            let leaving = pose[1..] == pressed[1..];
+            let (gap, pair) = checker.gap(pose, leaving);
+            assert!(gap > 0.0, "face {} sample {k}: {pair} overlap at {pose:?}", face.face_id);
+        }
+    }
+}

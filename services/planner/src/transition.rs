@@ -17,8 +17,10 @@ use crate::collision::{Collision, CollisionModel, Phase};
 use crate::path::straight_line;
 
 /// How far outside its limits a measured start pose may be [m, m, rad, rad]: a joint held at
-/// a pose on its limit (the tilted scan view) rests a few mrad into its hard stop.
-const START_TOLERANCE: Joints = [1e-3, 1e-3, 5e-3, 5e-3];
+/// a pose on its limit (the tilted scan view) rests a few mrad into its hard stop. The same
+/// tolerance as the controller's joint-limit stop: a pose the controller accepts can be
+/// planned from.
+const START_TOLERANCE: Joints = [1e-3, 1e-3, 1e-2, 1e-2];
 
 /// How a transition was found.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -180,9 +182,22 @@ impl<'a> Planner<'a> {
                 return Err(TransitionError::OutsideLimits { q: *q });
             }
         }
-        self.model
-            .check(q0, Phase::Free)
-            .map_err(|collision| TransitionError::StartCollides { q: *q0, collision })?;
+        if let Err(collision) = self.model.check(q0, Phase::Free) {
+            // A start at the belt (the robot stopped in contact): leave it straight along −x
+            // first, then plan from there.
+            let back = [self.safe_x().min(q0[0]), q0[1], q0[2], q0[3]];
+            let leaves = back != *q0
+                && self.model.check(q0, Phase::Contact).is_ok()
+                && self.check_line(q0, &back, Phase::Contact).is_ok()
+                && self.model.check(&back, Phase::Free).is_ok();
+            if !leaves {
+                return Err(TransitionError::StartCollides { q: *q0, collision });
+            }
+            let rest = self.plan(&back, q1)?;
+            let mut vias = vec![*q0];
+            vias.extend(rest.vias);
+            return Ok(Transition { vias, method: Method::Repaired });
+        }
         self.model
             .check(q1, Phase::Free)
             .map_err(|collision| TransitionError::GoalCollides { q: *q1, collision })?;
