@@ -106,9 +106,16 @@ pub fn remove_dead(domain: &Domain) -> Result<Cleanup, NodeListError> {
     })?;
     let mut cleanup = Cleanup::default();
     for view in dead {
+        // Without its details iceoryx2 would clean with its global config, not the domain's:
+        // such a node (one another process is removing right now) is left alone.
+        if view.details().is_none() {
+            continue;
+        }
         let node = info(&NodeState::Dead(view.clone()));
         match view.try_remove_stale_resources() {
             Ok(()) => cleanup.removed.push(node),
+            // Another process of the domain removed it first.
+            Err(iceoryx2::node::NodeCleanupFailure::ResourcesAlreadyCleanedUp) => {}
             Err(e) => cleanup.failed.push((node, format!("{e:?}"))),
         }
     }

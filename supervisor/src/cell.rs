@@ -21,13 +21,13 @@ use sandcell_ipc::msg::{
     JointState, MAX_SERVICES, MessageText, ModelerOp, ModelerReply, ModelerRequest, PlannerOp,
     PlannerReply, PlannerRequest, ReplyCode, ReplyStatus, ScannerOp, ScannerReply, ScannerRequest,
     SegmentOutcome, ServiceHealth, ShortText, SupervisorOp, SupervisorReply, SupervisorRequest,
-    Verdict, fail_reasons, safety_flags,
+    Verdict, WrenchSample, fail_reasons, safety_flags,
 };
 use sandcell_ipc::port::{CallError, CellNode, Client, Pending, Receiver, Sender, Server};
 use sandcell_ipc::runtime::{create_node, install_shutdown_flag};
 use sandcell_ipc::services::{
     CELL_STATE, CONTROLLER_COMMAND, INSPECTOR_COMMAND, JOINT_STATE, MODELER_COMMAND,
-    PLANNER_COMMAND, ROBOT_COMMAND, SCANNER_COMMAND, SENSOR_COMMAND, SUPERVISOR_COMMAND,
+    PLANNER_COMMAND, ROBOT_COMMAND, SCANNER_COMMAND, SENSOR_COMMAND, SUPERVISOR_COMMAND, WRENCH,
 };
 
 use crate::config::{Backend, CellConfig, Clock};
@@ -57,6 +57,7 @@ const SLICE: Duration = Duration::from_millis(20);
 
 /// Runs a batch: starts the processes, resumes or begins the batch, and ends with the report.
 pub fn run(options: &RunOptions) -> anyhow::Result<()> {
+    sandcell_ipc::runtime::init_logging("supervisor");
     let mut config = CellConfig::load(&options.config)?;
     if options.realtime {
         config.clock = Clock::Realtime;
@@ -214,6 +215,7 @@ struct Cell {
     commands: Server<SupervisorRequest, SupervisorReply>,
     states: Sender<CellState>,
     joints: Receiver<JointState>,
+    wrenches: Receiver<WrenchSample>,
     last_joint: Option<JointState>,
     last_cell_ns: Option<u64>,
     next_request: u64,
@@ -267,6 +269,7 @@ impl Cell {
             commands: SUPERVISOR_COMMAND.server(node)?,
             states: CELL_STATE.sender(node)?,
             joints: JOINT_STATE.receiver(node, 4)?,
+            wrenches: WRENCH.receiver(node, 4)?,
             last_joint: None,
             last_cell_ns: None,
             next_request: 1,
@@ -765,10 +768,37 @@ impl Cell {
     /// In a safe stop: wait for every service, clear the controller's stop, release the drives.
     fn recover(&mut self) -> StepResult<()> {
         self.wait_all_ready()?;
+        self.wait_contact_released()?;
         self.controller_reset()?;
         self.device(Role::Robot, DeviceOp::Release, 0)?;
         println!("recovered: going on from {}", self.job.resume_state().map_or("?", |s| s.name()));
         Ok(())
+    }
+
+    /// Waits (at most 10 s) until the force sensor reads less than the contact threshold: the
+    /// braked drives back the object off the belt; a controller reset before that would stop
+    /// again on the same force.
+    fn wait_contact_released(&mut self) -> StepResult<()> {
+        const RELEASED_N: f64 = 10.0;
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            let force = match self.wrenches.latest() {
+                Ok(Some(w)) => {
+                    (w.force[0].powi(2) + w.force[1].powi(2) + w.force[2].powi(2)).sqrt()
+                }
+                _ => 0.0,
+            };
+            if force < RELEASED_N {
+                return Ok(());
+            }
+            if Instant::now() > deadline {
+                return Err(Interrupt::Fatal(format!(
+                    "the force sensor still reads {force:.1} N 10 s after the safe stop: the \
+                     object does not leave the belt; free it by hand and reset"
+                )));
+            }
+            self.pause_slice()?;
+        }
     }
 
     fn idle_wait(&mut self) -> StepResult<()> {
@@ -845,6 +875,13 @@ impl Cell {
             self.send(Role::Controller, &client, request, Duration::from_secs(10))?;
         let accepted =
             self.wait(Role::Controller, generation, &client, &pending, Duration::from_secs(10))?;
+        if !accepted.status.is_ok() && accepted.safety_flags != 0 {
+            // Stopped again since the reset (the cause is not gone): a safe stop, counted.
+            return Err(Interrupt::SafeStopped(format!(
+                "the controller refused segment {segment_id}, it is in a safe stop: {}",
+                safety_flags::describe(accepted.safety_flags)
+            )));
+        }
         self.check_ok("controller", &accepted.status)?;
         let done =
             self.wait(Role::Controller, generation, &client, &pending, Duration::from_secs(3600))?;

@@ -234,6 +234,7 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
                         }
                         Err((code, message)) => {
                             reply.status = ReplyStatus::error(code, &message);
+                            reply.safety_flags = exec.stopped();
                         }
                     }
                 }

@@ -1,0 +1,208 @@
+//! `sandcell run` as a user starts it: a whole (quick) batch through every real service, the
+//! operator's commands on the way, the supervisor killed with SIGKILL (no service outlives it)
+//! and started again (it resumes from the journal; every face passes exactly once); bad
+//! configs refused by `sandcell config check` with the key named.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::spawn;
+use sandcell_ipc::msg::JobState;
+use sandcell_ipc::testing::TestDomain;
+use sandcell_supervisor::control;
+use sandcell_supervisor::journal::Record;
+
+/// A temporary folder with a copy of the quick cell config pointing at the repository's files.
+struct CellDir(PathBuf);
+
+impl CellDir {
+    fn new(tag: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("sandcell-cell-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(repo.join("cells/quick.toml"))
+            .unwrap()
+            .replace("\"../target/cell-quick\"", &format!("{:?}", dir.join("state")))
+            .replace("\"../objects/", &format!("\"{}/objects/", repo.display()))
+            .replace("\"quick/", &format!("\"{}/cells/quick/", repo.display()));
+        std::fs::write(dir.join("cell.toml"), text).unwrap();
+        Self(dir)
+    }
+
+    fn config(&self) -> String {
+        self.0.join("cell.toml").display().to_string()
+    }
+
+    fn journal(&self) -> Vec<Record> {
+        let text = std::fs::read_to_string(self.0.join("state/journal.jsonl")).unwrap_or_default();
+        text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
+    }
+}
+
+impl Drop for CellDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => !stat.rsplit(')').next().is_some_and(|rest| rest.trim_start().starts_with('Z')),
+        Err(_) => false,
+    }
+}
+
+fn faces_done(records: &[Record]) -> Vec<(u32, bool)> {
+    records
+        .iter()
+        .filter_map(|r| match r {
+            Record::FaceDone { face, passed, .. } => Some((*face, *passed)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// `sandcell cell ARGS… --config CONFIG` in the test's domain: (success, output).
+fn cell_command(domain: &TestDomain, config: &str, args: &[&str]) -> (bool, String) {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_sandcell"));
+    command.arg("cell").args(args).args(["--config", config]);
+    for (key, value) in domain.env() {
+        command.env(key, value);
+    }
+    let out = command.stderr(Stdio::piped()).output().unwrap();
+    let text =
+        format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (out.status.success(), text)
+}
+
+fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !done() {
+        assert!(Instant::now() < deadline, "{what}: not within {timeout:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn a_batch_survives_operator_commands_and_a_killed_supervisor_and_every_face_passes_once() {
+    let domain = TestDomain::new("batch");
+    let cell = CellDir::new("batch");
+    let config = cell.config();
+    let supervisor = spawn(&domain, "supervisor", &["run", "--config", &config]);
+
+    // Two faces done, then the operator pauses, tries a swap, and resumes.
+    wait_for("two faces done", Duration::from_secs(300), || faces_done(&cell.journal()).len() >= 2);
+    let (ok, text) = cell_command(&domain, &config, &["pause"]);
+    assert!(ok, "{text}");
+    wait_for("paused", Duration::from_secs(120), || {
+        control::cell_state(domain.domain(), Duration::from_secs(2))
+            .is_ok_and(|s| s.state() == Some(JobState::Paused))
+    });
+    let (ok, text) = cell_command(&domain, &config, &["swap", "sensor", "netft"]);
+    assert!(!ok, "{text}");
+    assert!(
+        text.contains("not part of this build") || text.contains("contact"),
+        "a refusal with its reason: {text}"
+    );
+    let (ok, text) = cell_command(&domain, &config, &["swap", "gripper", "sim"]);
+    assert!(!ok && text.contains("unknown device \"gripper\""), "{text}");
+    let (ok, text) = cell_command(&domain, &config, &["resume"]);
+    assert!(ok && text.contains("resumed"), "{text}");
+
+    // Three more faces, then SIGKILL: no service may outlive the supervisor by more than 1 s.
+    wait_for("five faces done", Duration::from_secs(300), || {
+        faces_done(&cell.journal()).len() >= 5
+    });
+    let state = control::cell_state(domain.domain(), Duration::from_secs(5)).unwrap();
+    let pids: BTreeMap<String, u32> =
+        state.services().iter().map(|s| (s.name.as_str().to_owned(), s.pid)).collect();
+    assert_eq!(pids.len(), 5, "{pids:?}");
+    assert!(pids.values().all(|p| *p != 0 && alive(*p)), "{pids:?}");
+    // SAFETY: plain syscall on the process this test started.
+    assert_eq!(unsafe { libc::kill(supervisor.pid() as libc::pid_t, libc::SIGKILL) }, 0);
+    let killed = Instant::now();
+    wait_for("no service left", Duration::from_secs(1), || pids.values().all(|p| !alive(*p)));
+    println!(
+        "every service gone {} ms after the supervisor's SIGKILL",
+        killed.elapsed().as_millis()
+    );
+    drop(supervisor);
+
+    // Started again: it resumes the batch from the journal and finishes it.
+    let mut again = spawn(&domain, "supervisor", &["run", "--config", &config]);
+    again.wait_success(Duration::from_secs(600));
+    let records = cell.journal();
+    assert!(records.iter().any(|r| matches!(r, Record::Resumed { object: 0, .. })));
+    let done = faces_done(&records);
+    let mut faces: Vec<u32> = done.iter().map(|(f, _)| *f).collect();
+    faces.sort_unstable();
+    let count = faces.len();
+    faces.dedup();
+    assert_eq!(faces.len(), count, "a face done twice: {done:?}");
+    assert_eq!(count, 13, "every sandable face of the watch box: {done:?}");
+    assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
+    assert!(matches!(records.last(), Some(Record::BatchEnded { how, .. }) if how == "done"));
+    let sanded: Vec<f64> = records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Sanded { force_mean_n, .. } => Some(*force_mean_n),
+            _ => None,
+        })
+        .collect();
+    assert!(sanded.iter().all(|f| (f + 25.0).abs() < 1.0), "{sanded:?}");
+}
+
+#[test]
+fn config_check_names_the_bad_key_the_wrong_type_and_the_missing_file() {
+    let cell = CellDir::new("check");
+    let good = std::fs::read_to_string(cell.0.join("cell.toml")).unwrap();
+    let check = |text: &str| {
+        let path = cell.0.join("bad.toml");
+        std::fs::write(&path, text).unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_sandcell"))
+            .args(["config", "check"])
+            .arg(&path)
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            format!(
+                "{}{}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            ),
+        )
+    };
+    let (ok, text) = check(&good);
+    assert!(ok && text.contains("ok (5 services, 1 objects, lockstep clock)"), "{text}");
+    let cases = [
+        (
+            good.replace("objects = 1", "objects = 1\nspeed = 2"),
+            vec!["bad.toml", "unknown field `speed`", "object-file"],
+        ),
+        (
+            good.replace("objects = 1", "objects = \"one\""),
+            vec!["bad.toml", "invalid type", "objects"],
+        ),
+        (
+            good.replace("watch_box.toml", "no_such_box.toml"),
+            vec!["batch.object-file", "no_such_box.toml"],
+        ),
+        (
+            good.replace("clock = \"lockstep\"", "clock = \"fast\""),
+            vec!["unknown variant `fast`", "lockstep", "realtime"],
+        ),
+    ];
+    for (text, expected) in cases {
+        let (ok, out) = check(&text);
+        assert!(!ok, "accepted: {text}");
+        for part in expected {
+            assert!(out.contains(part), "{out:?} lacks {part:?}");
+        }
+    }
+}
