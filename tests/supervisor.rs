@@ -135,7 +135,7 @@ fn a_batch_survives_operator_commands_and_a_killed_supervisor_and_every_face_pas
 
     // Started again: it resumes the batch from the journal and finishes it.
     let mut again = spawn(&domain, "supervisor", &["run", "--config", &config]);
-    again.wait_success(Duration::from_secs(600));
+    again.wait_success_showing_output(Duration::from_secs(600));
     let records = cell.journal();
     assert!(records.iter().any(|r| matches!(r, Record::Resumed { object: 0, .. })));
     let done = faces_done(&records);
@@ -205,4 +205,56 @@ fn config_check_names_the_bad_key_the_wrong_type_and_the_missing_file() {
             assert!(out.contains(part), "{out:?} lacks {part:?}");
         }
     }
+}
+
+#[test]
+fn the_controller_killed_while_sanding_is_restarted_and_the_face_is_resumed_not_skipped() {
+    let domain = TestDomain::new("ctlkill");
+    let cell = CellDir::new("ctlkill");
+    let config = cell.config();
+    let mut supervisor = spawn(&domain, "supervisor", &["run", "--config", &config]);
+    let node = sandcell_ipc::runtime::create_node("test-observer", domain.domain()).unwrap();
+    let states = sandcell_ipc::services::CELL_STATE.receiver(&node, 16).unwrap();
+    // The second face in contact: kill its controller there.
+    let mut victim = None;
+    let deadline = Instant::now() + Duration::from_secs(300);
+    while victim.is_none() {
+        assert!(Instant::now() < deadline, "never sanding the second face");
+        states.wait(Duration::from_millis(100)).unwrap();
+        while let Some(sample) = states.receive().unwrap() {
+            let s = *sample.payload();
+            if s.state() == Some(JobState::Sanding) && s.face_position == 1 {
+                let controller = s.services().iter().find(|l| l.name.as_str() == "controller");
+                victim = controller.map(|c| (c.pid, s.face_id));
+            }
+        }
+    }
+    let (pid, face) = victim.unwrap();
+    // SAFETY: plain syscall on a service of the cell this test started.
+    assert_eq!(unsafe { libc::kill(pid as libc::pid_t, libc::SIGKILL) }, 0);
+    supervisor.wait_success_showing_output(Duration::from_secs(600));
+    drop(states);
+    drop(node);
+    let records = cell.journal();
+    let incident = records.iter().find_map(|r| match r {
+        Record::Incident { state, service, what } if service == "controller" => {
+            Some((state.clone(), what.clone()))
+        }
+        _ => None,
+    });
+    let (state, what) = incident.expect("the controller's death is in the journal");
+    assert!(matches!(state.as_str(), "sanding" | "retract"), "{state}: {what}");
+    assert!(what.contains("SafeStopThen(Transition)"), "{what}");
+    let face = face as u32;
+    let judged: Vec<u32> = records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Inspected { face: f, attempt, .. } if *f == face => Some(*attempt),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(judged, [1], "face {face} judged once, on its first attempt");
+    let done = faces_done(&records);
+    assert_eq!(done.len(), 13, "{done:?}");
+    assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
 }

@@ -57,7 +57,6 @@ const SLICE: Duration = Duration::from_millis(20);
 
 /// Runs a batch: starts the processes, resumes or begins the batch, and ends with the report.
 pub fn run(options: &RunOptions) -> anyhow::Result<()> {
-    sandcell_ipc::runtime::init_logging("supervisor");
     let mut config = CellConfig::load(&options.config)?;
     if options.realtime {
         config.clock = Clock::Realtime;
@@ -67,6 +66,10 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     std::fs::create_dir_all(&state_dir).map_err(|e| {
         anyhow::anyhow!("cannot create the state folder {}: {e}", state_dir.display())
     })?;
+    // The console shows the job's progress; the supervisor's log goes next to the services'.
+    let log = state_dir.join("logs").join("supervisor.log");
+    sandcell_ipc::runtime::init_logging_to_file("supervisor", &log)
+        .map_err(|e| anyhow::anyhow!("cannot open the supervisor's log {}: {e}", log.display()))?;
     let (journal, progress) = Journal::open(&state_dir.join("journal.jsonl"))?;
     let shutdown = install_shutdown_flag()?;
     let specs = process_specs(&config, &domain, &options.exe);

@@ -284,7 +284,7 @@ pub struct ObjectReport {
     pub passed: u32,
     /// Faces marked for rework.
     pub rework: u32,
-    /// Sanding attempts.
+    /// Sanding attempts judged by the inspection.
     pub attempts: u32,
     /// Mean contact force over all contact phases, N.
     pub force_mean_n: f64,
@@ -305,11 +305,15 @@ pub fn report(records: &[Record]) -> Vec<ObjectReport> {
     for record in records {
         match record {
             Record::Sanded { object, force_mean_n, force_std_n, duration_s, .. } => {
+                forces.entry(*object).or_default().push((*force_mean_n, *force_std_n, *duration_s));
+            }
+            // An attempt counts once it is judged: a pass cut short by a failure and sanded
+            // again is one attempt (its contact phases still count for the force).
+            Record::Inspected { object, .. } => {
                 objects
                     .entry(*object)
                     .or_insert_with(|| ObjectReport { object: *object, ..Default::default() })
                     .attempts += 1;
-                forces.entry(*object).or_default().push((*force_mean_n, *force_std_n, *duration_s));
             }
             Record::FaceDone { object, passed, .. } => {
                 let o = objects
@@ -482,7 +486,9 @@ mod tests {
         let records = [
             started(),
             sanded(-24.0, 1.0),
+            inspected(1, 1, false),
             sanded(-26.0, 1.0),
+            inspected(1, 2, true),
             Record::FaceDone { object: 0, face: 1, attempts: 2, passed: true },
             Record::ObjectDone { object: 0, cell_s: 30.0, wall_s: 3.0 },
         ];

@@ -85,6 +85,33 @@ impl Proc {
         }
     }
 
+    /// Waits up to `timeout` for the process to exit and asserts that it succeeded; on failure
+    /// the panic shows the last 40 lines it printed.
+    pub fn wait_success_showing_output(&mut self, timeout: Duration) {
+        let deadline = std::time::Instant::now() + timeout;
+        let mut lines = Vec::new();
+        loop {
+            lines.extend(self.lines.try_iter());
+            if let Some(status) = self.child.try_wait().expect("try_wait") {
+                std::thread::sleep(Duration::from_millis(100));
+                lines.extend(self.lines.try_iter());
+                let tail = lines[lines.len().saturating_sub(40)..].join("\n");
+                assert!(
+                    status.success(),
+                    "{} exited with {status}; it printed:\n{tail}",
+                    self.name
+                );
+                return;
+            }
+            assert!(
+                std::time::Instant::now() < deadline,
+                "{} still running after {timeout:?}",
+                self.name
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
     /// The process's stdin, if piped.
     pub fn close_stdin(&mut self) {
         drop(self.child.stdin.take());

@@ -24,3 +24,25 @@ pub fn init_logging(service: &str) {
         tracing::debug!(service, "logging started");
     }
 }
+
+/// Like [`init_logging`], to the end of the file at `path` (created with its folder) instead of
+/// stderr: for a process whose console shows something else (the supervisor's progress).
+pub fn init_logging_to_file(service: &str, path: &std::path::Path) -> std::io::Result<()> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let file = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+    let filter = EnvFilter::try_from_env(LOG_ENV).unwrap_or_else(|_| EnvFilter::new("info"));
+    let installed = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::sync::Mutex::new(file))
+        .with_ansi(false)
+        .with_target(false)
+        .try_init()
+        .is_ok();
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
+    if installed {
+        tracing::debug!(service, "logging started");
+    }
+    Ok(())
+}

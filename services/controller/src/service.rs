@@ -174,6 +174,12 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
         if let Some(report) = report {
             finish(&server, &mut owed, &report)?;
         }
+        // Requests first, then the segments: the planner publishes a segment before it replies,
+        // so every segment a request taken here names is already queued for the drain below.
+        let mut requests = Vec::new();
+        while let Some(request) = server.receive()? {
+            requests.push(request);
+        }
         while let Some(sample) = trajectories.receive()? {
             let header = *sample.user_header();
             let waypoints = sample
@@ -190,7 +196,7 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
         if let Some(m) = models.latest()? {
             model = Some(m);
         }
-        while let Some(request) = server.receive()? {
+        for request in requests {
             let asked = *request.payload();
             let mut reply = ControllerReply {
                 request_id: asked.request_id,

@@ -46,6 +46,12 @@ pub fn run(_args: InspectorArgs) -> anyhow::Result<()> {
     rt.heartbeat.set_state(ServiceState::Ready);
     rt.heartbeat.beat(rt.clock.now_ns())?;
     while !rt.shutdown_requested() {
+        // Requests first, then the samples they name: a sample is published before the reply
+        // that lets the supervisor ask about it, so it is queued by the time its request is.
+        let mut requests = Vec::new();
+        while let Some(request) = server.receive()? {
+            requests.push(request);
+        }
         if let Some(newest) = models.latest()? {
             model = Some(newest);
         }
@@ -72,7 +78,7 @@ pub fn run(_args: InspectorArgs) -> anyhow::Result<()> {
                 kept.pop_front();
             }
         }
-        while let Some(request) = server.receive()? {
+        for request in requests {
             let asked = *request.payload();
             let (result, status) = handle(&asked, model.as_ref(), &kept);
             if let Some(result) = result {
@@ -87,6 +93,8 @@ pub fn run(_args: InspectorArgs) -> anyhow::Result<()> {
         }
         rt.heartbeat.record_tick(0, 0);
         rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
+        // A tool that subscribes late still gets the newest result.
+        results.connect_new_receivers()?;
         server.wait(Duration::from_millis(20))?;
     }
     rt.stop();

@@ -42,6 +42,12 @@ pub fn run(_args: ModelerArgs) -> anyhow::Result<()> {
     rt.heartbeat.set_state(ServiceState::Ready);
     rt.heartbeat.beat(rt.clock.now_ns())?;
     while !rt.shutdown_requested() {
+        // Requests first, then the samples they name: a sample is published before the reply
+        // that lets the supervisor ask about it, so it is queued by the time its request is.
+        let mut requests = Vec::new();
+        while let Some(request) = server.receive()? {
+            requests.push(request);
+        }
         while let Some(sample) = clouds.receive()? {
             let header = *sample.user_header();
             rt.clock.observe(header.stamp.cell_time_ns);
@@ -67,7 +73,7 @@ pub fn run(_args: ModelerArgs) -> anyhow::Result<()> {
                 "view collected"
             );
         }
-        while let Some(request) = server.receive()? {
+        for request in requests {
             let asked = *request.payload();
             let mut reply =
                 ModelerReply { request_id: asked.request_id, ..ModelerReply::default() };
@@ -121,6 +127,8 @@ pub fn run(_args: ModelerArgs) -> anyhow::Result<()> {
         }
         rt.heartbeat.record_tick(0, 0);
         rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
+        // A service that (re)started after the model was published still gets it.
+        models.connect_new_receivers()?;
         // Wake on a request; clouds are drained on the next round (at most 20 ms later).
         server.wait(Duration::from_millis(20))?;
     }

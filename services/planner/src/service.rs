@@ -58,6 +58,12 @@ pub fn run(args: PlannerArgs) -> anyhow::Result<()> {
     rt.heartbeat.set_state(ServiceState::Ready);
     rt.heartbeat.beat(rt.clock.now_ns())?;
     while !rt.shutdown_requested() {
+        // Requests first, then the samples they name: a sample is published before the reply
+        // that lets the supervisor ask about it, so it is queued by the time its request is.
+        let mut requests = Vec::new();
+        while let Some(request) = server.receive()? {
+            requests.push(request);
+        }
         while let Some(sample) = models.receive()? {
             let model = *sample.payload();
             rt.clock.observe(model.stamp.cell_time_ns);
@@ -68,7 +74,7 @@ pub fn run(args: PlannerArgs) -> anyhow::Result<()> {
             }
             tracing::info!(model = model.model_id, faces = model.face_count, "model received");
         }
-        while let Some(request) = server.receive()? {
+        for request in requests {
             let asked = *request.payload();
             let mut reply =
                 PlannerReply { request_id: asked.request_id, ..PlannerReply::default() };
