@@ -48,8 +48,8 @@ pub struct RunOptions {
     pub exe: PathBuf,
 }
 
-/// Safe stops in a row on one face before the cell faults.
-const MAX_SAFE_STOPS_PER_FACE: u32 = 3;
+/// Safe stops in a row (on a face: before its inspection) before the cell faults.
+const MAX_SAFE_STOPS_IN_A_ROW: u32 = 3;
 /// How often the cell state is published while nothing changes.
 const STATE_PERIOD: Duration = Duration::from_millis(500);
 /// Slice of every wait.
@@ -195,7 +195,7 @@ struct ObjectWork {
     planner_generation: u64,
     started_wall: Option<Instant>,
     cell_s: f64,
-    /// Safe stops on the current face.
+    /// Safe stops in a row (see [`MAX_SAFE_STOPS_IN_A_ROW`]).
     safe_stops: u32,
 }
 
@@ -372,6 +372,15 @@ impl Cell {
             };
             match result {
                 Ok(Some(event)) => {
+                    // A step done ends a run of safe stops; on a face, only its inspection
+                    // does (a face that stops every time it is sanded must not loop forever).
+                    let on_face = matches!(
+                        state,
+                        State::Transition | State::Approach | State::Sanding | State::Retract
+                    );
+                    if event != Event::Recovered && !on_face {
+                        self.work.safe_stops = 0;
+                    }
                     self.apply(event)?;
                 }
                 Ok(None) => {}
@@ -418,7 +427,7 @@ impl Cell {
             Interrupt::SafeStopped(why) => {
                 self.work.safe_stops += 1;
                 self.incident(&self.service_of(Role::Controller), &why)?;
-                if self.work.safe_stops > MAX_SAFE_STOPS_PER_FACE {
+                if self.work.safe_stops > MAX_SAFE_STOPS_IN_A_ROW {
                     let reason =
                         format!("{} safe stops on one face, the last: {why}", self.work.safe_stops);
                     return self.fault(&reason).map(Some);
@@ -660,7 +669,6 @@ impl Cell {
             self.go_to_scan_station(face)?;
             let (cloud_id, _) = self.capture(CloudPurpose::Inspect, 0, 1, face as i32)?;
             self.work.before.insert(face, cloud_id);
-            self.work.safe_stops = 0;
         }
         println!("  face {face}: attempt {} (judged {judged} times before)", c.attempt);
         self.bias_sensor_if_restarted()?;
@@ -750,7 +758,6 @@ impl Cell {
             }
             FaceEnd::Again => {}
         }
-        self.work.safe_stops = 0;
         Ok(Event::Inspected { passed })
     }
 
