@@ -307,3 +307,43 @@ fn a_shutdown_stops_every_process_and_leaves_no_node_behind() {
     let nodes = list(domain.domain()).unwrap();
     assert!(nodes.is_empty(), "nodes left: {nodes:?}");
 }
+
+#[test]
+fn a_dead_node_under_a_live_wrapper_is_found_by_iceoryx2_and_the_group_is_restarted() {
+    let domain = TestDomain::new("nodedead");
+    let logs = Logs::new("nodedead");
+    // The service is a shell that starts the real process and outlives it: the exit is not
+    // seen, the heartbeat deadline is long, so only the node list can tell that it died.
+    let fixture = env!("CARGO_BIN_EXE_sandcell-fixture");
+    let script = format!("{fixture} --name wrapped --crash-after-s 0.5 & sleep 1000");
+    let mut settings = settings(RestartPolicy::OnFailure, 1);
+    settings.heartbeat_timeout_ms = 20_000;
+    let spec = ProcessSpec {
+        name: "wrapped".to_owned(),
+        program: "/bin/sh".into(),
+        args: vec!["-c".to_owned(), script],
+        env: domain.env().iter().map(|(k, v)| ((*k).to_owned(), v.clone())).collect(),
+        log: logs.0.join("wrapped.log"),
+        settings,
+    };
+    let manager = ProcessManager::start(domain.domain(), vec![spec]).unwrap();
+    let events = events_until(&manager, Duration::from_secs(20), |e| {
+        matches!(e, ProcessEvent::RestartScheduled { .. })
+    });
+    let ready = events.iter().any(|(_, e)| matches!(e, ProcessEvent::Ready { .. }));
+    assert!(ready, "heartbeats of the shell's child count for the shell: {events:#?}");
+    let reason = events
+        .iter()
+        .find_map(|(_, e)| match e {
+            ProcessEvent::Stopping { reason, .. } => Some(reason.clone()),
+            _ => None,
+        })
+        .unwrap_or_else(|| panic!("{events:#?}"));
+    assert!(reason.contains("iceoryx2 node") && reason.contains("dead"), "{reason}");
+    let shell = events.iter().find_map(|(_, e)| match e {
+        ProcessEvent::Started { pid, .. } => Some(*pid),
+        _ => None,
+    });
+    assert!(!alive(shell.unwrap()), "the shell was killed with its group");
+    manager.shutdown();
+}
