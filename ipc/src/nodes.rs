@@ -121,3 +121,27 @@ pub fn remove_dead(domain: &Domain) -> Result<Cleanup, NodeListError> {
     }
     Ok(cleanup)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runtime::create_node;
+    use crate::testing::TestDomain;
+
+    #[test]
+    fn a_node_of_this_process_is_listed_alive_with_its_pid_and_gone_once_dropped() {
+        let domain = TestDomain::new("nodes");
+        let node = create_node("lister", domain.domain()).unwrap();
+        let nodes = list(domain.domain()).unwrap();
+        let me = std::process::id() as i32;
+        assert!(
+            nodes
+                .iter()
+                .any(|n| n.name == "lister" && n.pid == me && n.liveness == Liveness::Alive),
+            "{nodes:?}"
+        );
+        assert_eq!(remove_dead(domain.domain()).unwrap(), Cleanup::default(), "nothing dead");
+        drop(node);
+        assert!(list(domain.domain()).unwrap().is_empty());
+    }
+}

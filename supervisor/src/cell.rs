@@ -66,6 +66,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     std::fs::create_dir_all(&state_dir).map_err(|e| {
         anyhow::anyhow!("cannot create the state folder {}: {e}", state_dir.display())
     })?;
+    let state_dir = std::fs::canonicalize(&state_dir).unwrap_or(state_dir);
     // The console shows the job's progress; the supervisor's log goes next to the services'.
     let log = state_dir.join("logs").join("supervisor.log");
     sandcell_ipc::runtime::init_logging_to_file("supervisor", &log)
