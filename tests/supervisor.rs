@@ -135,7 +135,7 @@ fn a_batch_survives_operator_commands_and_a_killed_supervisor_and_every_face_pas
 
     // Started again: it resumes the batch from the journal and finishes it.
     let mut again = spawn(&domain, "supervisor", &["run", "--config", &config]);
-    again.wait_success_showing_output(Duration::from_secs(600));
+    again.wait_success(Duration::from_secs(600));
     let records = cell.journal();
     assert!(records.iter().any(|r| matches!(r, Record::Resumed { object: 0, .. })));
     let done = faces_done(&records);
@@ -232,7 +232,7 @@ fn the_controller_killed_while_sanding_is_restarted_and_the_face_is_resumed_not_
     let (pid, face) = victim.unwrap();
     // SAFETY: plain syscall on a service of the cell this test started.
     assert_eq!(unsafe { libc::kill(pid as libc::pid_t, libc::SIGKILL) }, 0);
-    supervisor.wait_success_showing_output(Duration::from_secs(600));
+    supervisor.wait_success(Duration::from_secs(600));
     drop(states);
     drop(node);
     let records = cell.journal();

@@ -538,7 +538,7 @@ impl Cell {
             let request_id = self.request_id();
             let reply = self.call(
                 Role::Modeler,
-                &self.modeler_client(),
+                &Rc::clone(&self.modeler),
                 ModelerRequest {
                     request_id,
                     scan_set_id,
@@ -566,7 +566,7 @@ impl Cell {
         let views = self.job.cursor().views;
         let reply = self.call(
             Role::Modeler,
-            &self.modeler_client(),
+            &Rc::clone(&self.modeler),
             ModelerRequest {
                 request_id,
                 scan_set_id,
@@ -621,7 +621,7 @@ impl Cell {
             let generation = self.generation(Role::Planner);
             let reply = self.call(
                 Role::Planner,
-                &self.planner_client(),
+                &Rc::clone(&self.planner),
                 PlannerRequest {
                     request_id,
                     model_id: self.work.model_id,
@@ -726,8 +726,12 @@ impl Cell {
             face_id: face,
             attempt: c.attempt,
         };
-        let reply =
-            self.call(Role::Inspector, &self.inspector_client(), request, Duration::from_secs(60))?;
+        let reply = self.call(
+            Role::Inspector,
+            &Rc::clone(&self.inspector),
+            request,
+            Duration::from_secs(60),
+        )?;
         self.check_ok("inspector", &reply.status)?;
         let result = reply.result;
         let passed = result.verdict() == Some(Verdict::Pass);
@@ -860,7 +864,7 @@ impl Cell {
             face_id,
         };
         let reply =
-            self.call(Role::Planner, &self.planner_client(), request, Duration::from_secs(120))?;
+            self.call(Role::Planner, &Rc::clone(&self.planner), request, Duration::from_secs(120))?;
         self.check_ok("planner", &reply.status)?;
         Ok(reply)
     }
@@ -881,7 +885,7 @@ impl Cell {
             op: ControllerOp::Execute.code(),
             reserved: 0,
         };
-        let client = self.controller_client();
+        let client = Rc::clone(&self.controller);
         let (pending, generation) =
             self.send(Role::Controller, &client, request, Duration::from_secs(10))?;
         let accepted =
@@ -931,7 +935,7 @@ impl Cell {
             reserved: 0,
         };
         let reply =
-            self.call(Role::Scanner, &self.scanner_client(), request, Duration::from_secs(60))?;
+            self.call(Role::Scanner, &Rc::clone(&self.scanner), request, Duration::from_secs(60))?;
         self.check_ok("scanner", &reply.status)?;
         Ok((reply.cloud_id, reply.point_count))
     }
@@ -939,8 +943,8 @@ impl Cell {
     fn device(&mut self, role: Role, op: DeviceOp, arg: u32) -> StepResult<()> {
         let request_id = self.request_id();
         let client = match role {
-            Role::Sensor => self.sensor_client(),
-            _ => self.robot_client(),
+            Role::Sensor => Rc::clone(&self.sensor),
+            _ => Rc::clone(&self.robot),
         };
         let reply = self.call(
             role,
@@ -976,7 +980,7 @@ impl Cell {
         };
         let reply = self.call(
             Role::Controller,
-            &self.controller_client(),
+            &Rc::clone(&self.controller),
             request,
             Duration::from_secs(10),
         )?;
@@ -1051,28 +1055,6 @@ impl Cell {
 
     fn generation(&self, role: Role) -> u64 {
         self.manager.status(&self.service_of(role)).map_or(0, |s| s.generation)
-    }
-
-    fn scanner_client(&self) -> Rc<Client<ScannerRequest, ScannerReply>> {
-        Rc::clone(&self.scanner)
-    }
-    fn modeler_client(&self) -> Rc<Client<ModelerRequest, ModelerReply>> {
-        Rc::clone(&self.modeler)
-    }
-    fn planner_client(&self) -> Rc<Client<PlannerRequest, PlannerReply>> {
-        Rc::clone(&self.planner)
-    }
-    fn controller_client(&self) -> Rc<Client<ControllerRequest, ControllerReply>> {
-        Rc::clone(&self.controller)
-    }
-    fn inspector_client(&self) -> Rc<Client<InspectorRequest, InspectorReply>> {
-        Rc::clone(&self.inspector)
-    }
-    fn robot_client(&self) -> Rc<Client<DeviceRequest, DeviceReply>> {
-        Rc::clone(&self.robot)
-    }
-    fn sensor_client(&self) -> Rc<Client<DeviceRequest, DeviceReply>> {
-        Rc::clone(&self.sensor)
     }
 
     // -----------------------------------------------------------------------------------------

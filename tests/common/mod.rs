@@ -68,26 +68,9 @@ impl Proc {
         assert_eq!(line["ready"], true, "{}: expected ready, got {line}", self.name);
     }
 
-    /// Waits up to `timeout` for the process to exit and asserts that it succeeded.
-    pub fn wait_success(&mut self, timeout: Duration) {
-        let deadline = std::time::Instant::now() + timeout;
-        loop {
-            if let Some(status) = self.child.try_wait().expect("try_wait") {
-                assert!(status.success(), "{} exited with {status}", self.name);
-                return;
-            }
-            assert!(
-                std::time::Instant::now() < deadline,
-                "{} still running after {timeout:?}",
-                self.name
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
     /// Waits up to `timeout` for the process to exit and asserts that it succeeded; on failure
     /// the panic shows the last 40 lines it printed.
-    pub fn wait_success_showing_output(&mut self, timeout: Duration) {
+    pub fn wait_success(&mut self, timeout: Duration) {
         let deadline = std::time::Instant::now() + timeout;
         let mut lines = Vec::new();
         loop {

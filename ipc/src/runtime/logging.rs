@@ -9,20 +9,9 @@ pub const LOG_ENV: &str = "SANDCELL_LOG";
 /// Sends this process's logs to stderr, each line tagged with the process's service name (the
 /// supervisor keeps every service's stderr in its own log file). Calling it again is harmless.
 pub fn init_logging(service: &str) {
-    let filter = EnvFilter::try_from_env(LOG_ENV).unwrap_or_else(|_| EnvFilter::new("info"));
-    let installed = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        // Colours only on a terminal: the supervisor keeps a service's stderr in a log file.
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_target(false)
-        .try_init()
-        .is_ok();
-    // iceoryx2 logs through its own logger; keep it to warnings and above unless asked.
-    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
-    if installed {
-        tracing::debug!(service, "logging started");
-    }
+    // Colours only on a terminal: the supervisor keeps a service's stderr in a log file.
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    install(service, std::io::stderr, ansi);
 }
 
 /// Like [`init_logging`], to the end of the file at `path` (created with its folder) instead of
@@ -32,17 +21,25 @@ pub fn init_logging_to_file(service: &str, path: &std::path::Path) -> std::io::R
         std::fs::create_dir_all(dir)?;
     }
     let file = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+    install(service, std::sync::Mutex::new(file), false);
+    Ok(())
+}
+
+fn install<W>(service: &str, writer: W, ansi: bool)
+where
+    W: for<'w> tracing_subscriber::fmt::MakeWriter<'w> + Send + Sync + 'static,
+{
     let filter = EnvFilter::try_from_env(LOG_ENV).unwrap_or_else(|_| EnvFilter::new("info"));
     let installed = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::sync::Mutex::new(file))
-        .with_ansi(false)
+        .with_writer(writer)
+        .with_ansi(ansi)
         .with_target(false)
         .try_init()
         .is_ok();
+    // iceoryx2 logs through its own logger; keep it to warnings and above unless asked.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
     if installed {
         tracing::debug!(service, "logging started");
     }
-    Ok(())
 }
