@@ -146,6 +146,17 @@ fn a_batch_survives_operator_commands_and_a_killed_supervisor_and_every_face_pas
     assert_eq!(faces.len(), count, "a face done twice: {done:?}");
     assert_eq!(count, 13, "every sandable face of the watch box: {done:?}");
     assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
+    // Across the resume every face's attempts count 1, 2, … once each.
+    let mut attempts: BTreeMap<u32, Vec<u32>> = BTreeMap::new();
+    for r in &records {
+        if let Record::Inspected { face, attempt, .. } = r {
+            attempts.entry(*face).or_default().push(*attempt);
+        }
+    }
+    for (face, list) in &attempts {
+        let expected: Vec<u32> = (1..=list.len() as u32).collect();
+        assert_eq!(list, &expected, "face {face}");
+    }
     assert!(matches!(records.last(), Some(Record::BatchEnded { how, .. }) if how == "done"));
     let sanded: Vec<f64> = records
         .iter()

@@ -608,7 +608,8 @@ impl Cell {
             model_id: self.work.model_id,
             order: order.clone(),
         })?;
-        // Attempts already judged on the first face count (a resumed batch).
+        // A face cut short before a resume goes on with the attempts the journal judged.
+        self.job.set_judged(order.iter().map(|f| progress.attempts(object, *f)).collect());
         let faces = order.len() as u32;
         Ok(Event::Planned { faces })
     }
@@ -658,9 +659,6 @@ impl Cell {
     fn transition(&mut self) -> StepResult<Event> {
         let face = self.current_face();
         let c = self.job.cursor();
-        let object = c.object;
-        let progress = crate::journal::Progress { records: self.batch_records.clone() };
-        let judged = progress.attempts(object, face);
         if !self.work.before.contains_key(&face) {
             println!(
                 "  face {face} ({}/{}): scanning before sanding",
@@ -671,7 +669,7 @@ impl Cell {
             let (cloud_id, _) = self.capture(CloudPurpose::Inspect, 0, 1, face as i32)?;
             self.work.before.insert(face, cloud_id);
         }
-        println!("  face {face}: attempt {} (judged {judged} times before)", c.attempt);
+        println!("  face {face}: attempt {} of {}", c.attempt, c.max_attempts);
         self.bias_sensor_if_restarted()?;
         let reply = self.planner_call(PlannerOp::Segments, face as i32)?;
         if reply.segment_count != 4 {

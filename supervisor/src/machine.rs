@@ -135,6 +135,8 @@ pub struct Job {
     /// While paused or safe-stopped: the state to go on from.
     resume: Option<State>,
     reason: String,
+    /// Attempts already judged, per face of the coming or current plan (a resumed batch).
+    judged: Vec<u32>,
 }
 
 /// States in which the robot works on the object (a pause or safe stop can interrupt them).
@@ -181,7 +183,19 @@ impl Job {
             cursor: Cursor { objects, views, max_attempts, ..Cursor::default() },
             resume: None,
             reason: String::new(),
+            judged: Vec::new(),
         }
+    }
+
+    /// The attempts already judged for each face of the plan about to be applied, in its
+    /// order (from the journal, when a batch is resumed): a face's attempts go on from there,
+    /// so that a resume never grants a face more than its attempts.
+    pub fn set_judged(&mut self, judged: Vec<u32>) {
+        self.judged = judged;
+    }
+
+    fn first_attempt(&self, position: u32) -> u32 {
+        self.judged.get(position as usize).copied().unwrap_or(0) + 1
     }
 
     /// A job that resumes at object `object` (the journal's), before homing.
@@ -240,7 +254,10 @@ impl Job {
             (Event::Planned { faces }, _) => {
                 c.faces = *faces;
                 c.face_position = 0;
-                c.attempt = u32::from(*faces > 0);
+                c.attempt = 0;
+                if *faces > 0 {
+                    self.cursor.attempt = self.first_attempt(0);
+                }
             }
             (Event::Inspected { passed }, _) => {
                 let end = if *passed {
@@ -254,11 +271,16 @@ impl Job {
                     FaceEnd::Again => c.attempt += 1,
                     FaceEnd::Passed | FaceEnd::Rework => {
                         c.face_position += 1;
-                        c.attempt = u32::from(c.face_position < c.faces);
+                        c.attempt = 0;
+                        if self.cursor.face_position < self.cursor.faces {
+                            self.cursor.attempt = self.first_attempt(self.cursor.face_position);
+                        }
                     }
                 }
             }
             (Event::NextObject, _) if next == State::Homing => {
+                self.judged.clear();
+                let c = &mut self.cursor;
                 c.object += 1;
                 c.faces = 0;
                 c.face_position = 0;
@@ -504,6 +526,18 @@ mod tests {
         // Three failed attempts: marked for rework, the object is done.
         assert_eq!(job.state(), State::ObjectDone);
         assert_eq!(job.cursor().face_position, 1);
+    }
+
+    #[test]
+    fn a_resumed_face_goes_on_from_the_attempts_the_journal_judged() {
+        let mut job = Job::new(1, 1, 3);
+        run(&mut job, &[Event::Start, Event::Homed, Event::ViewCaptured, Event::ModelBuilt]);
+        job.set_judged(vec![2, 0]);
+        run(&mut job, &[Event::Planned { faces: 2 }]);
+        assert_eq!(job.cursor().attempt, 3, "two attempts judged before the resume");
+        assert_eq!(job.face_end(false), FaceEnd::Rework);
+        run(&mut job, &face(false));
+        assert_eq!((job.cursor().face_position, job.cursor().attempt), (1, 1));
     }
 
     #[test]
