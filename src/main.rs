@@ -116,9 +116,6 @@ fn cell_command(command: CellCommand) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The services this binary runs, by name.
-const SERVICES: &[&str] = &["sim", "modeler", "planner", "controller", "inspector"];
-
 /// Parses a service's own arguments as clap would for `sandcell service NAME ARGS…`.
 fn service_args<T: clap::Args>(name: &str, args: Vec<String>) -> anyhow::Result<T> {
     #[derive(Debug, Parser)]
@@ -138,7 +135,10 @@ fn service(name: &str, args: Vec<String>) -> anyhow::Result<()> {
         "planner" => sandcell_planner::service::run(service_args(name, args)?),
         "controller" => sandcell_controller::service::run(service_args(name, args)?),
         "inspector" => sandcell_inspector::service::run(service_args(name, args)?),
-        _ => anyhow::bail!("unknown service {name:?}: this build runs {}", SERVICES.join(", ")),
+        _ => anyhow::bail!(
+            "unknown service {name:?}: this build runs {}",
+            sandcell_supervisor::config::BUILTINS.join(", ")
+        ),
     }
 }
 

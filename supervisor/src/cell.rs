@@ -107,8 +107,8 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     }
 }
 
-/// The process set of a cell config: one spec per service.
-pub fn process_specs(config: &CellConfig, domain: &Domain, exe: &Path) -> Vec<ProcessSpec> {
+/// The process set of a checked cell config: one spec per service.
+fn process_specs(config: &CellConfig, domain: &Domain, exe: &Path) -> Vec<ProcessSpec> {
     let logs = config.state_dir().join("logs");
     let mut env = vec![(sandcell_ipc::domain::DOMAIN_ENV.to_owned(), domain.name().to_owned())];
     if let Some(root) = domain.root() {
@@ -224,7 +224,10 @@ struct Cell {
     last_cell_ns: Option<u64>,
     next_request: u64,
     work: ObjectWork,
-    generations: BTreeMap<String, u64>,
+    /// Per service: the generation seen at the last look, and the one whose failure the job
+    /// has acted on.
+    seen_generation: BTreeMap<String, u64>,
+    handled_failure: BTreeMap<String, u64>,
     last_published: Option<(Instant, CellState)>,
     pause_pending: bool,
     abort_pending: bool,
@@ -248,7 +251,7 @@ impl Cell {
         shutdown: Arc<AtomicBool>,
     ) -> anyhow::Result<Self> {
         let mut roles = BTreeMap::new();
-        for role in ["sim", "modeler", "planner", "controller", "inspector"] {
+        for role in crate::config::BUILTINS.iter().copied() {
             if let Some(name) = config.service_with_role(role) {
                 roles.insert(role, name.to_owned());
             }
@@ -278,7 +281,8 @@ impl Cell {
             last_cell_ns: None,
             next_request: 1,
             work: ObjectWork::default(),
-            generations: BTreeMap::new(),
+            seen_generation: BTreeMap::new(),
+            handled_failure: BTreeMap::new(),
             last_published: None,
             pause_pending: false,
             abort_pending: false,
@@ -367,7 +371,7 @@ impl Cell {
                 continue;
             }
             let result = match state {
-                State::Paused => self.idle_wait().map(|()| None),
+                State::Paused => self.pause_slice().map(|()| None),
                 State::SafeStop => self.recover().map(|()| Some(Event::Recovered)),
                 _ => self.step(state).map(Some),
             };
@@ -534,20 +538,7 @@ impl Cell {
         let c = self.job.cursor();
         if c.view == 0 {
             self.work.scan_set_id += 1;
-            let scan_set_id = self.scan_set_id();
-            let request_id = self.request_id();
-            let reply = self.call(
-                Role::Modeler,
-                &Rc::clone(&self.modeler),
-                ModelerRequest {
-                    request_id,
-                    scan_set_id,
-                    op: ModelerOp::BeginScanSet.code(),
-                    view_count: c.views,
-                },
-                Duration::from_secs(10),
-            )?;
-            self.check_ok("modeler", &reply.status)?;
+            self.modeler_call(ModelerOp::BeginScanSet, Duration::from_secs(10))?;
         }
         self.move_to_scan_view(c.view as usize)?;
         self.capture(CloudPurpose::Model, c.view, c.views, -1)?;
@@ -560,22 +551,21 @@ impl Cell {
         u64::from(self.job.cursor().object) * 1000 + self.work.scan_set_id
     }
 
-    fn build_model(&mut self) -> StepResult<Event> {
-        let request_id = self.request_id();
-        let scan_set_id = self.scan_set_id();
-        let views = self.job.cursor().views;
-        let reply = self.call(
-            Role::Modeler,
-            &Rc::clone(&self.modeler),
-            ModelerRequest {
-                request_id,
-                scan_set_id,
-                op: ModelerOp::Build.code(),
-                view_count: views,
-            },
-            Duration::from_secs(300),
-        )?;
+    /// A modeler request on the current scan set.
+    fn modeler_call(&mut self, op: ModelerOp, timeout: Duration) -> StepResult<ModelerReply> {
+        let request = ModelerRequest {
+            request_id: self.request_id(),
+            scan_set_id: self.scan_set_id(),
+            op: op.code(),
+            view_count: self.job.cursor().views,
+        };
+        let reply = self.call(Role::Modeler, &Rc::clone(&self.modeler), request, timeout)?;
         self.check_ok("modeler", &reply.status)?;
+        Ok(reply)
+    }
+
+    fn build_model(&mut self) -> StepResult<Event> {
+        let reply = self.modeler_call(ModelerOp::Build, Duration::from_secs(300))?;
         self.work.model_id = reply.model_id;
         println!(
             "  model {}: {} faces, registration RMS {:.3} mm",
@@ -812,10 +802,6 @@ impl Cell {
             }
             self.pause_slice()?;
         }
-    }
-
-    fn idle_wait(&mut self) -> StepResult<()> {
-        self.pause_slice()
     }
 
     // -----------------------------------------------------------------------------------------
@@ -1161,9 +1147,6 @@ impl Cell {
                 return Err(Interrupt::Fatal(format!("{} failed: {}", failed.name, failed.reason)));
             }
             if statuses.iter().all(|s| matches!(s.health, Health::Healthy | Health::Degraded)) {
-                for s in &statuses {
-                    self.generations.entry(s.name.clone()).or_insert(s.generation);
-                }
                 if announced {
                     println!("every service is ready");
                 }
@@ -1221,45 +1204,38 @@ impl Cell {
             }
         }
         self.publish_state(false);
+        if self.abort_pending {
+            return Err(Interrupt::Aborted);
+        }
         let state = self.job.state();
         for status in self.manager.statuses() {
             if status.health == Health::Failed {
                 return Err(Interrupt::Fatal(format!("{} failed: {}", status.name, status.reason)));
             }
-            let known = self.generations.get(&status.name).copied();
-            let restarted = known.is_some_and(|g| g != status.generation && status.generation > 0);
-            let down = matches!(status.health, Health::Dead | Health::Hung);
-            if !(restarted || down) {
+            // The generation that failed: the current one while it is dead or hung, the one
+            // before if it was restarted between two looks. Each failure is acted on once.
+            let seen = self.seen_generation.insert(status.name.clone(), status.generation);
+            let failed = if matches!(status.health, Health::Dead | Health::Hung) {
+                status.generation
+            } else {
+                match seen {
+                    Some(g) if g != status.generation && g > 0 => g,
+                    _ => continue,
+                }
+            };
+            if self.handled_failure.insert(status.name.clone(), failed) == Some(failed) {
                 continue;
-            }
-            if restarted {
-                self.generations.insert(status.name.clone(), status.generation);
-            } else if self.generations.get(&status.name) == Some(&u64::MAX) {
-                continue;
-            }
-            if down {
-                // Reported once per death; the restart's new generation is taken silently.
-                self.generations.insert(status.name.clone(), u64::MAX);
             }
             let Some(role) = self.roles_of(&status.name).first().copied() else { continue };
-            if restarted && known == Some(u64::MAX) {
-                continue;
-            }
             let why = if status.reason.is_empty() {
                 format!("is {}", status.health.name())
             } else {
                 format!("is {}: {}", status.health.name(), status.reason)
             };
-            if self.abort_pending {
-                return Err(Interrupt::Aborted);
-            }
             if recovery(state, role) != Recovery::Continue {
                 return Err(Interrupt::Lost { service: status.name.clone(), role, why });
             }
             println!("  {} {why}; the job goes on ({})", status.name, state.name());
-        }
-        if self.abort_pending {
-            return Err(Interrupt::Aborted);
         }
         Ok(())
     }
