@@ -46,6 +46,36 @@ pub enum DomainError {
     },
 }
 
+/// A file of the domain is open to another local user.
+#[derive(Debug, thiserror::Error)]
+pub enum AccessError {
+    /// A file of the domain (or its iceoryx2 root) belongs to another user, who could read and
+    /// write the cell's samples through it.
+    #[error(
+        "{path} belongs to uid {owner}, not to this process's user (uid {user}): another user \
+         created it for domain {domain:?}; remove it (as root), or give the cell a domain and an \
+         iceoryx2 root of its own (`domain`, `ipc-root` in the cell config)"
+    )]
+    Foreign {
+        /// The file.
+        path: PathBuf,
+        /// Its owner.
+        owner: u32,
+        /// This process's effective user.
+        user: u32,
+        /// The domain.
+        domain: String,
+    },
+    /// Group and other permissions could not be taken off a file of the domain.
+    #[error("cannot make {path} private to its owner: {source}")]
+    Chmod {
+        /// The file.
+        path: PathBuf,
+        /// The system's reason.
+        source: std::io::Error,
+    },
+}
+
 /// An isolated namespace of iceoryx2 resources.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Domain {
@@ -149,6 +179,52 @@ impl Domain {
             .into_iter()
             .filter(|path| !path.to_string_lossy().ends_with(".global_mgmt"))
             .collect()
+    }
+
+    /// Checks that the domain's iceoryx2 root and every file of the domain belong to this
+    /// process's user. Called before a node opens anything of the domain, so that a cell never
+    /// exchanges samples through a file another local user planted.
+    pub fn check_owner(&self) -> Result<(), AccessError> {
+        use std::os::unix::fs::MetadataExt;
+        // SAFETY: geteuid has no preconditions and cannot fail.
+        let user = unsafe { libc::geteuid() };
+        let root = self.root_dir();
+        for path in std::iter::once(root).chain(self.resources()) {
+            // A file that vanished since the listing is no one's.
+            let Ok(meta) = std::fs::symlink_metadata(&path) else { continue };
+            if meta.uid() != user {
+                return Err(AccessError::Foreign {
+                    path,
+                    owner: meta.uid(),
+                    user,
+                    domain: self.name.clone(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Takes group and other permissions off every file of the domain that has them, after
+    /// [`Domain::check_owner`]. iceoryx2 creates its per-domain global management segment (a
+    /// node counter in `/dev/shm`) readable and writable by every user; every other file it
+    /// creates is already private. A file still being created (owner write only) is left to
+    /// iceoryx2.
+    pub fn make_private(&self) -> Result<(), AccessError> {
+        use std::os::unix::fs::{MetadataExt, PermissionsExt};
+        self.check_owner()?;
+        for path in self.resources() {
+            let Ok(meta) = std::fs::symlink_metadata(&path) else { continue };
+            let mode = meta.mode() & 0o7777;
+            if !meta.is_file() || mode & 0o077 == 0 {
+                continue;
+            }
+            match std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode & 0o700)) {
+                Ok(()) => {}
+                Err(error) if error.kind() == std::io::ErrorKind::NotFound => {}
+                Err(source) => return Err(AccessError::Chmod { path, source }),
+            }
+        }
+        Ok(())
     }
 
     /// Removes every resource of this domain. Only for a domain no live process uses (a test's

@@ -2,6 +2,8 @@
 
 #![allow(dead_code)]
 
+pub mod cell;
+
 use std::io::{BufRead, BufReader};
 use std::process::{Child, ChildStdout, Command, Stdio};
 use std::sync::mpsc;

@@ -59,6 +59,9 @@ impl RuntimeOptions {
 /// A process could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum RuntimeError {
+    /// A file of the domain is another user's or could not be made private.
+    #[error(transparent)]
+    Access(#[from] crate::domain::AccessError),
     /// The iceoryx2 node could not be created.
     #[error(
         "cannot create the iceoryx2 node {service:?} in domain {domain:?}: {detail}; check that \
@@ -165,12 +168,15 @@ pub fn create_node(service: &str, domain: &Domain) -> Result<CellNode, RuntimeEr
         detail,
     };
     let name = NodeName::new(service).map_err(|e| error(format!("{e:?}")))?;
-    NodeBuilder::new()
+    domain.check_owner()?;
+    let node = NodeBuilder::new()
         .name(&name)
         .config(&domain.iceoryx2_config())
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
-        .map_err(|e| error(format!("{e:?}")))
+        .map_err(|e| error(format!("{e:?}")))?;
+    domain.make_private()?;
+    Ok(node)
 }
 
 /// Sets a flag on SIGTERM and SIGINT. A second signal of either kind while the first is being

@@ -1,0 +1,92 @@
+//! A cell of the test's own: the quick cell config copied to a temporary folder, its journal,
+//! and the operator's `sandcell cell` commands.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use sandcell_ipc::testing::TestDomain;
+use sandcell_supervisor::journal::Record;
+
+/// A temporary folder with a copy of the quick cell config pointing at the repository's files.
+pub struct CellDir(pub PathBuf);
+
+impl CellDir {
+    /// The quick cell as it is.
+    pub fn new(tag: &str) -> Self {
+        Self::with(tag, |text| text)
+    }
+
+    /// The quick cell with its config text changed by `edit`.
+    pub fn with(tag: &str, edit: impl FnOnce(String) -> String) -> Self {
+        let dir = std::env::temp_dir().join(format!("sandcell-cell-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(repo.join("cells/quick.toml"))
+            .unwrap()
+            .replace("\"../target/cell-quick\"", &format!("{:?}", dir.join("state")))
+            .replace("\"../objects/", &format!("\"{}/objects/", repo.display()))
+            .replace("\"quick/", &format!("\"{}/cells/quick/", repo.display()));
+        std::fs::write(dir.join("cell.toml"), edit(text)).unwrap();
+        Self(dir)
+    }
+
+    /// The config file's path.
+    pub fn config(&self) -> String {
+        self.0.join("cell.toml").display().to_string()
+    }
+
+    /// Every record of the journal so far.
+    pub fn journal(&self) -> Vec<Record> {
+        let text = std::fs::read_to_string(self.0.join("state/journal.jsonl")).unwrap_or_default();
+        text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
+    }
+}
+
+impl Drop for CellDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Whether a process runs (a zombie does not).
+pub fn alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => !stat.rsplit(')').next().is_some_and(|rest| rest.trim_start().starts_with('Z')),
+        Err(_) => false,
+    }
+}
+
+/// (face, passed) of every `face_done` record.
+pub fn faces_done(records: &[Record]) -> Vec<(u32, bool)> {
+    records
+        .iter()
+        .filter_map(|r| match r {
+            Record::FaceDone { face, passed, .. } => Some((*face, *passed)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// `sandcell cell ARGS… --config CONFIG` in the test's domain: (success, output).
+pub fn cell_command(domain: &TestDomain, config: &str, args: &[&str]) -> (bool, String) {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_sandcell"));
+    command.arg("cell").args(args).args(["--config", config]);
+    for (key, value) in domain.env() {
+        command.env(key, value);
+    }
+    let out = command.stderr(Stdio::piped()).output().unwrap();
+    let text =
+        format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (out.status.success(), text)
+}
+
+/// Polls `done` every 50 ms; panics naming `what` after `timeout`.
+pub fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !done() {
+        assert!(Instant::now() < deadline, "{what}: not within {timeout:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
