@@ -500,6 +500,15 @@ where
     H: Debug + Copy + Default + ZeroCopySend + Stamped + 'static,
     P: Debug + Copy + ZeroCopySend + 'static,
 {
+    /// Delivers the service's history to receivers that connected since the last send (a
+    /// send does this by itself); see [`Sender::connect_new_receivers`].
+    pub fn connect_new_receivers(&self) -> Result<(), SendError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.publisher
+            .update_connections()
+            .map_err(|e| SendError::Transport { service: self.service, detail: format!("{e:?}") })
+    }
+
     /// Loans a sample of `len` elements in shared memory. Fails with
     /// [`SendError::OverCapacity`] when `len` is above the service's capacity.
     pub fn loan(&mut self, len: usize) -> Result<SliceLoan<'_, H, P>, SendError> {

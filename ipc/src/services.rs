@@ -75,12 +75,14 @@ pub const STREAM_QOS: PubSubQos = PubSubQos {
     max_slice_len: 1,
 };
 
-/// Point clouds, up to [`MAX_CLOUD_POINTS`] points.
+/// Point clouds, up to [`MAX_CLOUD_POINTS`] points. A history of two: an inspector started
+/// again (it died or hung while a face was sanded) still gets the face's before- and after-scan,
+/// the last two captures.
 pub const CLOUD_QOS: PubSubQos = PubSubQos {
     max_publishers: 2,
     max_subscribers: 4,
     max_nodes: 16,
-    history_size: 0,
+    history_size: 2,
     subscriber_max_buffer_size: 4,
     subscriber_max_borrowed_samples: 2,
     safe_overflow: true,

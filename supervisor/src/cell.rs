@@ -481,6 +481,7 @@ impl Cell {
                     Recovery::Continue | Recovery::Retry => {}
                     Recovery::RedoFrom(then) => {
                         self.apply(Event::SafeStop { reason: what, then })?;
+                        self.job.rewind_to(then);
                     }
                     Recovery::SafeStopThen(then) => {
                         self.brake_robot();
@@ -540,12 +541,15 @@ impl Cell {
     }
 
     fn incident(&mut self, service: &str, what: &str) -> anyhow::Result<()> {
-        let record = Record::Incident {
+        self.record_incident(service, what).map_err(|e| anyhow::anyhow!("{e:?}"))
+    }
+
+    fn record_incident(&mut self, service: &str, what: &str) -> StepResult<()> {
+        self.record(Record::Incident {
             state: self.job.state().name().to_owned(),
             service: service.to_owned(),
             what: what.to_owned(),
-        };
-        self.record(record).map_err(|e| anyhow::anyhow!("{e:?}"))
+        })
     }
 
     fn finish(&mut self, how: &str, reason: &str) -> anyhow::Result<()> {
@@ -891,26 +895,41 @@ impl Cell {
     }
 
     /// A planner request from the measured pose; re-plans first if the planner restarted
-    /// since the plan was made (it lost the plan).
+    /// since the plan was made (it lost the plan), also when the restart is noticed only by
+    /// the new planner's answer (it died between the plan and this request).
     fn planner_call(&mut self, op: PlannerOp, face_id: i32) -> StepResult<PlannerReply> {
         let needs_plan = !matches!(op, PlannerOp::ScanView | PlannerOp::Plan);
-        if needs_plan && self.generation(Role::Planner) != self.work.planner_generation {
-            println!("  the planner restarted: planning again");
-            self.plan_model()?;
+        let mut replanned = false;
+        loop {
+            if needs_plan && self.generation(Role::Planner) != self.work.planner_generation {
+                println!("  the planner restarted: planning again");
+                self.plan_model()?;
+                replanned = true;
+            }
+            let q = self.measured_q()?;
+            let request_id = self.request_id();
+            let request = PlannerRequest {
+                request_id,
+                model_id: if needs_plan { self.work.model_id } else { 0 },
+                q_start: q,
+                op: op.code(),
+                face_id,
+            };
+            let reply = self.call(
+                Role::Planner,
+                &Rc::clone(&self.planner),
+                request,
+                Duration::from_secs(120),
+            )?;
+            let lost_plan = needs_plan
+                && reply.status.code() == Some(ReplyCode::OutOfOrder)
+                && self.generation(Role::Planner) != self.work.planner_generation;
+            if lost_plan && !replanned {
+                continue;
+            }
+            self.check_ok("planner", &reply.status)?;
+            return Ok(reply);
         }
-        let q = self.measured_q()?;
-        let request_id = self.request_id();
-        let request = PlannerRequest {
-            request_id,
-            model_id: if needs_plan { self.work.model_id } else { 0 },
-            q_start: q,
-            op: op.code(),
-            face_id,
-        };
-        let reply =
-            self.call(Role::Planner, &Rc::clone(&self.planner), request, Duration::from_secs(120))?;
-        self.check_ok("planner", &reply.status)?;
-        Ok(reply)
     }
 
     fn execute_segment(&mut self, k: usize) -> StepResult<ControllerReply> {
@@ -1296,6 +1315,7 @@ impl Cell {
                 return Err(Interrupt::Lost { service: status.name.clone(), role, why });
             }
             println!("  {} {why}; the job goes on ({})", status.name, state.name());
+            self.record_incident(&status.name, &format!("{why}; recovery: Continue"))?;
         }
         Ok(())
     }

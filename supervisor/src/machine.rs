@@ -205,6 +205,14 @@ impl Job {
         job
     }
 
+    /// Rewinds the cursor to the beginning of `state` for a redo from it: a scan set begins
+    /// again at its first view (the modeler that held the captured views lost them).
+    pub fn rewind_to(&mut self, state: State) {
+        if state == State::Scanning {
+            self.cursor.view = 0;
+        }
+    }
+
     /// The state.
     pub fn state(&self) -> State {
         self.state
@@ -503,6 +511,22 @@ mod tests {
         assert_eq!(job.state(), ObjectDone);
         assert_eq!(job.apply(Event::NextObject), Ok(BatchDone));
         assert!(job.is_finished());
+    }
+
+    #[test]
+    fn a_redo_from_scanning_begins_the_scan_set_again_at_its_first_view() {
+        let mut job = Job::new(1, 3, 3);
+        run(&mut job, &[Event::Start, Event::Homed, Event::ViewCaptured, Event::ViewCaptured]);
+        run(&mut job, &[Event::ViewCaptured]);
+        assert_eq!(job.state(), State::Modeling);
+        let then = match recovery(State::Modeling, Role::Modeler) {
+            Recovery::RedoFrom(then) => then,
+            other => panic!("{other:?}"),
+        };
+        run(&mut job, &[Event::SafeStop { reason: "modeler died".into(), then }]);
+        job.rewind_to(then);
+        assert_eq!(run(&mut job, &[Event::Recovered]), [State::Scanning]);
+        assert_eq!(job.cursor().view, 0);
     }
 
     #[test]

@@ -4,6 +4,7 @@
 use std::collections::VecDeque;
 
 use core::time::Duration;
+use std::time::Instant;
 
 use clap::Args;
 use nalgebra::{Point3, Vector3};
@@ -20,6 +21,8 @@ use crate::{FaceGeometry, FailReason, InspectParams, Sample, inspect};
 
 /// Inspection clouds kept for requests (the before- and after-scans of the last faces).
 const KEPT_CLOUDS: usize = 8;
+/// How long a request may wait for a cloud it names.
+const CLOUD_WAIT: Duration = Duration::from_secs(1);
 
 /// Arguments of `sandcell service inspector`.
 #[derive(Debug, Args, Clone)]
@@ -45,12 +48,17 @@ pub fn run(_args: InspectorArgs) -> anyhow::Result<()> {
     let mut kept: VecDeque<Kept> = VecDeque::new();
     rt.heartbeat.set_state(ServiceState::Ready);
     rt.heartbeat.beat(rt.clock.now_ns())?;
+    // Requests whose clouds have not arrived yet, with the time they may wait until.
+    let mut waiting = Vec::new();
     while !rt.shutdown_requested() {
         // Requests first, then the samples they name: a sample is published before the reply
         // that lets the supervisor ask about it, so it is queued by the time its request is.
-        let mut requests = Vec::new();
+        // Not so for an inspector started again, which gets the last captures as the cloud
+        // service's history when the scanner next looks for new readers (every 100 ms): a
+        // request naming a cloud not yet here waits for it up to CLOUD_WAIT.
+        let mut requests = std::mem::take(&mut waiting);
         while let Some(request) = server.receive()? {
-            requests.push(request);
+            requests.push((request, Instant::now() + CLOUD_WAIT));
         }
         if let Some(newest) = models.latest()? {
             model = Some(newest);
@@ -78,8 +86,15 @@ pub fn run(_args: InspectorArgs) -> anyhow::Result<()> {
                 kept.pop_front();
             }
         }
-        for request in requests {
+        for (request, wait_until) in requests {
             let asked = *request.payload();
+            let here = |id| store_has(&kept, id);
+            if !(here(asked.before_cloud_id) && here(asked.after_cloud_id))
+                && Instant::now() < wait_until
+            {
+                waiting.push((request, wait_until));
+                continue;
+            }
             let (result, status) = handle(&asked, model.as_ref(), &kept);
             if let Some(result) = result {
                 results.send(result)?;
@@ -99,6 +114,10 @@ pub fn run(_args: InspectorArgs) -> anyhow::Result<()> {
     }
     rt.stop();
     Ok(())
+}
+
+fn store_has(kept: &VecDeque<Kept>, cloud_id: u64) -> bool {
+    kept.iter().any(|k| k.cloud_id == cloud_id)
 }
 
 fn handle(
@@ -126,7 +145,7 @@ fn handle(
         );
     };
     let find = |id: u64, which: &str| {
-        kept.iter().find(|k| k.cloud_id == id).ok_or_else(|| {
+        kept.iter().rev().find(|k| k.cloud_id == id).ok_or_else(|| {
             format!("the {which} cloud {id} is not among the last {KEPT_CLOUDS} inspection clouds: capture it again")
         })
     };

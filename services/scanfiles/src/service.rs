@@ -45,6 +45,8 @@ pub fn run(args: ScannerFilesArgs) -> anyhow::Result<()> {
 
     while !rt.shutdown_requested() {
         server.wait(Duration::from_millis(50))?;
+        // A reader started again gets the last captures (the history).
+        clouds.connect_new_receivers()?;
         if let Some(state) = joint_state.latest()? {
             live_state = Some(state);
         }

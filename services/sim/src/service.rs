@@ -431,6 +431,8 @@ fn scanner_loop(
     let mut captures = 0u64;
     while !stopped() {
         server.wait(Duration::from_millis(100))?;
+        // A reader started again gets the last captures (the history).
+        clouds.connect_new_receivers()?;
         while let Some(request) = server.receive()? {
             let asked = *request.payload();
             let mut reply =

@@ -1,0 +1,384 @@
+//! Faults injected into a running quick batch by a seeded schedule: every service killed
+//! (SIGKILL) at a random point of the batch, the simulator and the controller in contact; one
+//! service stopped (SIGSTOP) so that it hangs; the supervisor killed and started again. The batch
+//! completes, every face is in the journal exactly once and passed, every sample stream's breaks
+//! are restarts of its publisher that the cell accounts for (no lost sample within one
+//! publisher's life), no process outlives its supervisor, and nothing of the domain is left.
+//!
+//! `SANDCELL_FAULT_SEED=N cargo test --test faults` replays schedule N (the seed is printed).
+
+mod common;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Debug;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use common::cell::{CellDir, alive, faces_done};
+use common::spawn;
+use iceoryx2::prelude::ZeroCopySend;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use sandcell_ipc::Domain;
+use sandcell_ipc::msg::{CellState, JobState, Stamp, Stamped};
+use sandcell_ipc::port::CellNode;
+use sandcell_ipc::port::Receiver;
+use sandcell_ipc::runtime::create_node;
+use sandcell_ipc::services::Topic;
+use sandcell_ipc::services::{CELL_STATE, CONTROLLER_STATUS, JOINT_COMMAND, JOINT_STATE, WRENCH};
+use sandcell_ipc::testing::TestDomain;
+use sandcell_supervisor::journal::Record;
+
+/// What a fault does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Action {
+    /// SIGKILL the service.
+    Kill,
+    /// SIGSTOP the service: it hangs until the supervisor finds its heartbeat silent.
+    Stop,
+    /// SIGKILL the supervisor, then start it again.
+    KillSupervisor,
+}
+
+/// One fault of the schedule.
+#[derive(Debug, Clone)]
+struct Fault {
+    action: Action,
+    /// The service (none for the supervisor).
+    victim: &'static str,
+    /// Injected in this state …
+    state: JobState,
+    /// … once this many faces are done …
+    after_faces: usize,
+    /// … this long after the state was seen.
+    delay: Duration,
+}
+
+/// The schedule of `seed`: each service killed once, one hang, one supervisor kill, at faces
+/// drawn from the batch's 13 and delays of up to 300 ms into the state.
+fn schedule(seed: u64) -> Vec<Fault> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let delay = |rng: &mut ChaCha8Rng| Duration::from_millis(rng.random_range(0..300));
+    let mut faults = vec![
+        Fault {
+            action: Action::Kill,
+            victim: "modeler",
+            state: if rng.random_bool(0.5) { JobState::Scanning } else { JobState::Modeling },
+            after_faces: 0,
+            delay: delay(&mut rng),
+        },
+        Fault {
+            action: Action::Kill,
+            victim: "planner",
+            state: JobState::Planning,
+            after_faces: 0,
+            delay: delay(&mut rng),
+        },
+    ];
+    let in_batch = [
+        (Action::Kill, "sim", JobState::Sanding),
+        (Action::Kill, "controller", JobState::Sanding),
+        (Action::Kill, "inspector", JobState::Inspecting),
+        if rng.random_bool(0.5) {
+            (Action::Stop, "controller", JobState::Sanding)
+        } else {
+            (Action::Stop, "inspector", JobState::Inspecting)
+        },
+        (
+            Action::KillSupervisor,
+            "",
+            [JobState::Transition, JobState::Sanding, JobState::Inspecting][rng.random_range(0..3)],
+        ),
+    ];
+    let mut later: Vec<Fault> = in_batch
+        .into_iter()
+        .map(|(action, victim, state)| Fault {
+            action,
+            victim,
+            state,
+            after_faces: rng.random_range(1..12),
+            delay: delay(&mut rng),
+        })
+        .collect();
+    later.sort_by_key(|f| f.after_faces);
+    faults.extend(later);
+    faults
+}
+
+/// Breaks in one sample stream, as a reader saw them.
+#[derive(Debug, Default, Clone)]
+struct StreamLog {
+    samples: u64,
+    /// The sequence number started again at a lower value: a new publisher.
+    restarts: u64,
+    /// Sequence numbers skipped within one publisher's life.
+    lost: u64,
+    last_seq: u64,
+}
+
+impl StreamLog {
+    fn saw(&mut self, stamp: &Stamp) {
+        self.samples += 1;
+        if self.last_seq != 0 {
+            if stamp.seq <= self.last_seq {
+                self.restarts += 1;
+            } else {
+                self.lost += stamp.seq - self.last_seq - 1;
+            }
+        }
+        self.last_seq = stamp.seq;
+    }
+}
+
+/// Reads the 1 kHz streams in a thread of its own until `stop`; what it saw of each.
+fn watch_streams(domain: Domain, stop: Arc<AtomicBool>) -> BTreeMap<&'static str, StreamLog> {
+    fn drain<T: Debug + Copy + ZeroCopySend + Stamped>(
+        receiver: &Receiver<T>,
+        log: &mut StreamLog,
+    ) {
+        while let Ok(Some(sample)) = receiver.receive() {
+            log.saw(sample.payload().stamp());
+        }
+    }
+    fn open<T: Debug + Copy + ZeroCopySend + Stamped>(
+        node: &CellNode,
+        topic: &'static Topic<T>,
+    ) -> Receiver<T> {
+        topic.receiver(node, 1024).expect("a stream's receiver")
+    }
+    let node = create_node("fault-watch", &domain).unwrap();
+    let joint_state = open(&node, &JOINT_STATE);
+    let wrench = open(&node, &WRENCH);
+    let command = open(&node, &JOINT_COMMAND);
+    let status = open(&node, &CONTROLLER_STATUS);
+    let mut logs: BTreeMap<&'static str, StreamLog> = BTreeMap::new();
+    while !stop.load(Ordering::Relaxed) {
+        drain(&joint_state, logs.entry("joint_state").or_default());
+        drain(&wrench, logs.entry("wrench").or_default());
+        drain(&command, logs.entry("joint_command").or_default());
+        drain(&status, logs.entry("controller_status").or_default());
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    logs
+}
+
+/// The newest cell state, waiting up to `timeout` for one.
+fn newest(
+    states: &Receiver<CellState>,
+    last: &mut Option<CellState>,
+    timeout: Duration,
+) -> Option<CellState> {
+    let _ = states.wait(timeout);
+    while let Ok(Some(sample)) = states.receive() {
+        *last = Some(*sample.payload());
+    }
+    *last
+}
+
+/// Keeps every service pid of `state` and the supervisor's restart count of each service.
+fn note(state: &CellState, seen: &mut BTreeSet<u32>, restarts: &mut BTreeMap<String, u32>) {
+    for s in state.services() {
+        if s.pid != 0 {
+            seen.insert(s.pid);
+        }
+        restarts.insert(s.name.as_str().to_owned(), s.restarts);
+    }
+}
+
+fn pid_of(state: &CellState, service: &str) -> u32 {
+    state.services().iter().find(|s| s.name.as_str() == service).map_or(0, |s| s.pid)
+}
+
+fn signal(pid: u32, signal: libc::c_int) {
+    // SAFETY: plain syscall on a process of the cell this test started.
+    assert_eq!(unsafe { libc::kill(pid as libc::pid_t, signal) }, 0, "signal {signal} to {pid}");
+}
+
+#[test]
+fn a_batch_survives_a_seeded_schedule_of_killed_hung_and_restarted_processes() {
+    let seed: u64 =
+        std::env::var("SANDCELL_FAULT_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(20261215);
+    let faults = schedule(seed);
+    println!("fault schedule {seed} (SANDCELL_FAULT_SEED={seed} replays it):");
+    for f in &faults {
+        println!(
+            "  {:?} {} in {:?} after {} faces + {} ms",
+            f.action,
+            if f.victim.is_empty() { "supervisor" } else { f.victim },
+            f.state,
+            f.after_faces,
+            f.delay.as_millis()
+        );
+    }
+
+    let domain = TestDomain::new("faults");
+    let cell = CellDir::new("faults");
+    let config = cell.config();
+    let stop = Arc::new(AtomicBool::new(false));
+    let watcher = {
+        let (domain, stop) = (domain.domain().clone(), Arc::clone(&stop));
+        std::thread::spawn(move || watch_streams(domain, stop))
+    };
+    let node = create_node("fault-injector", domain.domain()).unwrap();
+    let states = CELL_STATE.receiver(&node, 16).unwrap();
+    let mut last = None;
+    let mut supervisor = spawn(&domain, "supervisor", &["run", "--config", &config]);
+    // Every pid a service of the cell had, for the orphan check.
+    let mut pids_seen: BTreeSet<u32> = BTreeSet::new();
+    // Restarts per service within each supervisor's life (its own count), summed.
+    let mut restarts_before: BTreeMap<String, u32> = BTreeMap::new();
+    let mut restarts_now: BTreeMap<String, u32> = BTreeMap::new();
+    let mut supervisor_starts = 1;
+
+    for fault in &faults {
+        let deadline = Instant::now() + Duration::from_secs(300);
+        let state = loop {
+            assert!(Instant::now() < deadline, "never reached {fault:?}");
+            if let Some(end @ Record::BatchEnded { .. }) = cell.journal().last() {
+                panic!("the batch ended before {fault:?}: {end:?}");
+            }
+            if let Some(s) = newest(&states, &mut last, Duration::from_millis(20)) {
+                note(&s, &mut pids_seen, &mut restarts_now);
+                if s.state() == Some(fault.state)
+                    && faces_done(&cell.journal()).len() >= fault.after_faces
+                    && (fault.victim.is_empty() || pid_of(&s, fault.victim) != 0)
+                {
+                    break s;
+                }
+            }
+        };
+        std::thread::sleep(fault.delay);
+        let at = newest(&states, &mut last, Duration::ZERO).and_then(|s| s.state());
+        match fault.action {
+            Action::Kill | Action::Stop => {
+                let pid = pid_of(&state, fault.victim);
+                signal(
+                    pid,
+                    if fault.action == Action::Kill { libc::SIGKILL } else { libc::SIGSTOP },
+                );
+                println!("{:?} {} (pid {pid}) in {at:?}", fault.action, fault.victim);
+                // Back: a new process of the service with a fresh heartbeat.
+                let deadline = Instant::now() + Duration::from_secs(120);
+                loop {
+                    assert!(Instant::now() < deadline, "{} not restarted", fault.victim);
+                    if let Some(s) = newest(&states, &mut last, Duration::from_millis(50)) {
+                        note(&s, &mut pids_seen, &mut restarts_now);
+                        let new = pid_of(&s, fault.victim);
+                        if new != 0 && new != pid && alive(new) {
+                            break;
+                        }
+                    }
+                }
+                assert!(!alive(pid), "{} (pid {pid}) outlived its fault", fault.victim);
+            }
+            Action::KillSupervisor => {
+                let services: Vec<u32> = state.services().iter().map(|s| s.pid).collect();
+                signal(supervisor.pid(), libc::SIGKILL);
+                println!("SIGKILL supervisor (pid {}) in {at:?}", supervisor.pid());
+                let deadline = Instant::now() + Duration::from_secs(2);
+                while services.iter().any(|p| alive(*p)) {
+                    assert!(Instant::now() < deadline, "services outlived the supervisor");
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                supervisor.wait_exit(Duration::from_secs(5));
+                for (name, n) in std::mem::take(&mut restarts_now) {
+                    *restarts_before.entry(name).or_default() += n;
+                }
+                last = None;
+                supervisor = spawn(&domain, "supervisor", &["run", "--config", &config]);
+                supervisor_starts += 1;
+            }
+        }
+    }
+
+    // The rest of the batch, watching the pids and restart counts on the way.
+    let deadline = Instant::now() + Duration::from_secs(600);
+    loop {
+        if let Some(s) = newest(&states, &mut last, Duration::from_millis(100)) {
+            note(&s, &mut pids_seen, &mut restarts_now);
+        }
+        if matches!(cell.journal().last(), Some(Record::BatchEnded { .. })) {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the batch did not end");
+    }
+    supervisor.wait_success(Duration::from_secs(60));
+    stop.store(true, Ordering::Relaxed);
+    let streams = watcher.join().unwrap();
+    drop(states);
+    drop(node);
+
+    // The journal: done, every face exactly once and passed, a resume after the supervisor's kill.
+    let records = cell.journal();
+    assert!(
+        matches!(records.last(), Some(Record::BatchEnded { how, .. }) if how == "done"),
+        "{:?}",
+        records.last()
+    );
+    assert!(records.iter().any(|r| matches!(r, Record::Resumed { .. })), "no resume recorded");
+    let done = faces_done(&records);
+    let faces: BTreeSet<u32> = done.iter().map(|(f, _)| *f).collect();
+    assert_eq!(done.len(), 13, "{done:?}");
+    assert_eq!(faces.len(), 13, "a face done twice: {done:?}");
+    assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
+    let incidents: Vec<(String, String)> = records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Incident { service, what, .. } => Some((service.clone(), what.clone())),
+            _ => None,
+        })
+        .collect();
+    for fault in faults.iter().filter(|f| f.action != Action::KillSupervisor) {
+        assert!(
+            incidents.iter().any(|(service, _)| service == fault.victim),
+            "no incident of {} in the journal: {incidents:#?}",
+            fault.victim
+        );
+    }
+    println!("incidents: {incidents:#?}");
+
+    // Streams: every break is a restart of its publisher that the cell counted.
+    for (name, n) in restarts_now {
+        *restarts_before.entry(name).or_default() += n;
+    }
+    let publisher = |stream: &str| {
+        if stream.starts_with("joint_state") || stream == "wrench" { "sim" } else { "controller" }
+    };
+    for (stream, log) in &streams {
+        let service = publisher(stream);
+        let accounted = restarts_before.get(service).copied().unwrap_or(0) + supervisor_starts - 1;
+        println!(
+            "{stream}: {} samples, {} restarts of {service} (the cell counted {accounted}), {} lost",
+            log.samples, log.restarts, log.lost
+        );
+        assert!(log.samples > 10_000, "{stream}: {log:?}");
+        assert_eq!(log.lost, 0, "{stream}: samples lost within one publisher's life");
+        assert!(log.restarts <= u64::from(accounted), "{stream}: a restart the cell did not count");
+        let injected = faults
+            .iter()
+            .filter(|f| f.victim == service || f.action == Action::KillSupervisor)
+            .count() as u64;
+        assert!(
+            log.restarts >= injected,
+            "{stream}: {} restarts for {injected} faults",
+            log.restarts
+        );
+    }
+
+    // No orphan, nothing left.
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while pids_seen.iter().any(|p| alive(*p)) {
+        assert!(
+            Instant::now() < deadline,
+            "orphans: {:?}",
+            pids_seen.iter().filter(|p| alive(**p)).collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
+    println!(
+        "{} service processes over the batch, none left; nothing of the domain left",
+        pids_seen.len()
+    );
+}
