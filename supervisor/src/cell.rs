@@ -1431,13 +1431,13 @@ impl Cell {
                     ReplyCode::InvalidRequest,
                     format!("unknown device code {}: use robot, sensor or scanner", asked.device),
                 ))?;
-                swap_allowed(state, self.job.resume_state())
-                    .map_err(|m| (ReplyCode::OutOfOrder, m))?;
                 let name = asked.backend.as_str();
                 let backend = Backend::from_name(name).ok_or((
                     ReplyCode::InvalidRequest,
                     format!("unknown backend {name:?}: use sim, netft or files"),
                 ))?;
+                swap_allowed(state, self.job.resume_state())
+                    .map_err(|m| (ReplyCode::OutOfOrder, m))?;
                 self.swap(device, backend)
             }
             None => Err((

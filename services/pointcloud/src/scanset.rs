@@ -95,6 +95,19 @@ pub enum ScanSetError {
     /// A view file has an unknown format.
     #[error("{0}: unknown cloud format; give .pcd or .ply files")]
     Format(PathBuf),
+    /// A view has more points than a cloud sample can carry.
+    #[error(
+        "{path}: {points} points, above the {capacity} a cloud sample carries; downsample the \
+         scan (for example with a voxel grid) or split it"
+    )]
+    TooLarge {
+        /// The view file.
+        path: PathBuf,
+        /// Its points.
+        points: usize,
+        /// The most a cloud sample carries.
+        capacity: usize,
+    },
 }
 
 impl Manifest {

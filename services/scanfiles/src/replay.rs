@@ -7,7 +7,7 @@
 
 use std::path::{Path, PathBuf};
 
-use sandcell_ipc::msg::{CloudPurpose, Point, ScannerRequest};
+use sandcell_ipc::msg::{CloudPurpose, MAX_CLOUD_POINTS, Point, ScannerRequest};
 use sandcell_pointcloud::scanset::{Manifest, Purpose, ScanSetError, read_cloud};
 
 /// One view of the folder, loaded.
@@ -47,6 +47,13 @@ impl Replayer {
             .iter()
             .map(|v| {
                 let cloud = read_cloud(&dir.join(&v.file))?;
+                if cloud.len() > MAX_CLOUD_POINTS {
+                    return Err(ScanSetError::TooLarge {
+                        path: dir.join(&v.file),
+                        points: cloud.len(),
+                        capacity: MAX_CLOUD_POINTS,
+                    });
+                }
                 let points = cloud
                     .points
                     .iter()
