@@ -30,7 +30,7 @@ use iceoryx2::prelude::{NodeBuilder, NodeName, SignalHandlingMode, ipc};
 pub use clock::{CellClock, ClockMode, Tick, Ticker, mono_now_ns};
 pub use heartbeat::{HEARTBEAT_PERIOD, HeartbeatSender};
 pub use logging::{LOG_ENV, init_logging, init_logging_to_file};
-pub use realtime::{RealtimeConfig, RealtimeStatus, enable_realtime};
+pub use realtime::{RealtimeConfig, RealtimeStatus, enable_realtime, normal_scheduling};
 
 use crate::domain::Domain;
 use crate::msg::ServiceState;

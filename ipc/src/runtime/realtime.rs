@@ -92,3 +92,17 @@ pub fn enable_realtime(config: &RealtimeConfig) -> RealtimeStatus {
     }
     status
 }
+
+/// Puts the calling thread back under normal scheduling (SCHED_OTHER). A thread inherits its
+/// creator's policy: a worker of a real-time process that does bulk work (the simulator's
+/// scanner ray-casting on every core) calls this first, or at SCHED_FIFO it would keep the
+/// process's own 1 kHz loop off the CPU for as long as the work lasts.
+pub fn normal_scheduling() -> std::io::Result<()> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: `param` is a valid sched_param; pid 0 is the calling thread.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}

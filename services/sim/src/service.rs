@@ -155,6 +155,11 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             let handle = std::thread::Builder::new()
                 .name("scanner".into())
                 .spawn(move || {
+                    // Captures ray-cast on every core for up to a second: at the tick loop's
+                    // SCHED_FIFO they would hold it off the CPU for as long.
+                    if let Err(error) = sandcell_ipc::runtime::normal_scheduling() {
+                        tracing::warn!(%error, "the scanner thread keeps real-time scheduling");
+                    }
                     let stopped =
                         || thread_stop.load(Ordering::Relaxed) || shutdown.load(Ordering::Relaxed);
                     scanner_loop(&domain, &object, &scanner, seed, &snapshots, &stopped)
