@@ -112,10 +112,9 @@ struct Checker {
 
 impl Checker {
     fn new(geometry: &CellGeometry, object: &Object) -> Self {
-        let (min, max) = object.bounds();
         let mut moving = vec![("object".to_owned(), Polytope::of_object(object))];
         moving.extend(
-            gripper_boxes(&min, &max).iter().map(|b| (b.name.clone(), Polytope::of_box(b))),
+            gripper_boxes(&object.vertices).iter().map(|b| (b.name.clone(), Polytope::of_box(b))),
         );
         let fixed = geometry.bodies.all().map(|b| (b.name.clone(), Polytope::of_box(b))).collect();
         Self { geometry: geometry.clone(), moving, fixed }

@@ -2,7 +2,7 @@
 //! holds it. Plain boxes, so that the scanner simulation renders the same bodies the planner
 //! checks for collisions; the object's own convex hull comes from its model.
 
-use nalgebra::{Isometry3, Translation3, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// An axis-aligned box (in W for the fixed bodies, in O for the gripper).
@@ -93,15 +93,31 @@ impl Default for CellBodies {
     }
 }
 
-/// The gripper that holds an object whose bounding box in O is `min`..`max`: a holder plate
+/// The gripper that holds a convex object whose vertices in O are `vertices`: a holder plate
 /// under the object's bottom and four jaws clamping the plate, all below the bottom and inside
-/// the footprint, so that no face is shadowed from the belt. In O.
-pub fn gripper_boxes(min: &Vector3<f64>, max: &Vector3<f64>) -> Vec<BoxBody> {
+/// its footprint (the bottom face), so that no face is shadowed from the belt and no part of
+/// the gripper stands out beyond a side. In O.
+pub fn gripper_boxes(vertices: &[Point3<f64>]) -> Vec<BoxBody> {
+    let (min, max) = vertices
+        .iter()
+        .fold((Vector3::repeat(f64::MAX), Vector3::repeat(f64::MIN)), |(lo, hi), p| {
+            (lo.inf(&p.coords), hi.sup(&p.coords))
+        });
     let centre = (min + max) / 2.0;
     let half = (max - min) / 2.0;
     let (plate_h, jaw_t, jaw_w, jaw_h) = (0.006, 0.003, 0.010, 0.008);
     let bottom = min.z;
-    let plate = [half.x * 0.75, half.y * 0.75];
+    // Three quarters of the bounding box, shrunk until its corners are inside the footprint
+    // with 5 % to spare (a hexagon's slanted sides cut a bounding-box rectangle's corners).
+    let scale = footprint_edges(vertices, bottom)
+        .iter()
+        .map(|(n, d)| {
+            let reach = n.x.abs() * half.x * 0.75 + n.y.abs() * half.y * 0.75;
+            0.95 * (d - n.dot(&centre.xy())) / reach
+        })
+        .fold(1.0_f64, f64::min)
+        .max(0.1);
+    let plate = [half.x * 0.75 * scale, half.y * 0.75 * scale];
     // Jaws just outside the plate, never beyond 95 % of the footprint.
     let jaw_x = (plate[0] + jaw_t).min(0.95 * half.x - jaw_t);
     let jaw_y = (plate[1] + jaw_t).min(0.95 * half.y - jaw_t);
@@ -120,6 +136,30 @@ pub fn gripper_boxes(min: &Vector3<f64>, max: &Vector3<f64>) -> Vec<BoxBody> {
     ]
 }
 
+/// The edges of the convex footprint (the vertices at height `bottom`) as half-planes
+/// n · p ≤ d with outward unit normals; empty when fewer than three vertices lie there.
+fn footprint_edges(vertices: &[Point3<f64>], bottom: f64) -> Vec<(Vector2<f64>, f64)> {
+    let mut ring: Vec<Vector2<f64>> =
+        vertices.iter().filter(|v| (v.z - bottom).abs() < 1e-6).map(|v| v.xy().coords).collect();
+    if ring.len() < 3 {
+        return Vec::new();
+    }
+    let centroid = ring.iter().sum::<Vector2<f64>>() / ring.len() as f64;
+    ring.sort_by(|a, b| {
+        let angle = |p: &Vector2<f64>| (p.y - centroid.y).atan2(p.x - centroid.x);
+        angle(a).total_cmp(&angle(b))
+    });
+    (0..ring.len())
+        .filter_map(|i| {
+            let (a, b) = (ring[i], ring[(i + 1) % ring.len()]);
+            let edge = b - a;
+            // Counter-clockwise order: the outward normal is the edge turned clockwise.
+            let n = Vector2::new(edge.y, -edge.x).try_normalize(1e-12)?;
+            Some((n, n.dot(&a)))
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -127,11 +167,42 @@ mod tests {
     #[test]
     fn the_gripper_stays_below_the_bottom_and_inside_the_footprint() {
         let (min, max) = (Vector3::new(-0.06, -0.045, 0.0), Vector3::new(0.06, 0.045, 0.06));
-        for body in gripper_boxes(&min, &max) {
+        let corners: Vec<Point3<f64>> = (0..8)
+            .map(|i| {
+                let pick = |bit: i32, lo: f64, hi: f64| if i & bit != 0 { hi } else { lo };
+                Point3::new(pick(1, min.x, max.x), pick(2, min.y, max.y), pick(4, min.z, max.z))
+            })
+            .collect();
+        for body in gripper_boxes(&corners) {
             let (lo, hi) = body.corners();
             assert!(hi[2] <= 1e-12, "{}: top at {}", body.name, hi[2]);
             assert!(lo[0] >= min.x && hi[0] <= max.x, "{}: x {lo:?}..{hi:?}", body.name);
             assert!(lo[1] >= min.y && hi[1] <= max.y, "{}: y {lo:?}..{hi:?}", body.name);
+        }
+    }
+
+    #[test]
+    fn under_a_hexagon_the_holder_plate_stays_inside_every_side() {
+        // A hexagonal prism 0.100 m across flats, flats facing ±y: its bounding-box rectangle
+        // would stand out beyond the four slanted sides.
+        let mut vertices = Vec::new();
+        for k in 0..6 {
+            let angle = std::f64::consts::FRAC_PI_3 * k as f64;
+            let r = 0.050 / (std::f64::consts::FRAC_PI_6).cos();
+            for z in [0.0, 0.05] {
+                vertices.push(Point3::new(r * angle.cos(), r * angle.sin(), z));
+            }
+        }
+        let edges = footprint_edges(&vertices, 0.0);
+        assert_eq!(edges.len(), 6);
+        for body in gripper_boxes(&vertices) {
+            let (lo, hi) = body.corners();
+            for corner in [[lo[0], lo[1]], [lo[0], hi[1]], [hi[0], lo[1]], [hi[0], hi[1]]] {
+                for (n, d) in &edges {
+                    let inside = d - n.dot(&Vector2::from(corner));
+                    assert!(inside > 0.0, "{}: corner {corner:?} {inside} outside", body.name);
+                }
+            }
         }
     }
 

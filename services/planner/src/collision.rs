@@ -143,7 +143,7 @@ impl CollisionModel {
             min: lo,
             max: hi,
         }];
-        moving.extend(gripper_boxes(&lo, &hi).iter().map(box_solid));
+        moving.extend(gripper_boxes(hull).iter().map(box_solid));
         let fixed: Vec<Solid> = geometry.bodies.all().map(box_solid).collect();
         // How far any moving point can be from the head origin (the θ1/θ2 axes), O frame
         // shifted by the grasp offset.

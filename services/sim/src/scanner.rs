@@ -123,8 +123,7 @@ fn fixture_boxes(
     object: &Object,
     world_from_object: &Isometry3<f64>,
 ) -> Vec<(Cuboid, Isometry3<f64>)> {
-    let (min, max) = object.bounds();
-    gripper_boxes(&min, &max).iter().map(|body| placed(body, world_from_object)).collect()
+    gripper_boxes(&object.vertices).iter().map(|body| placed(body, world_from_object)).collect()
 }
 
 fn to_parry(v: &Vector3<f64>) -> parry3d::math::Vector {
