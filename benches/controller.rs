@@ -6,6 +6,9 @@
 //!
 //! `cargo bench --bench controller` (full) or `cargo bench --bench controller -- --smoke`.
 
+#[path = "summary.rs"]
+mod summary;
+
 use std::io::Write;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -244,6 +247,11 @@ fn across_processes(ticks: u64, rt: bool, load: bool) -> ((f64, f64, f64), f64) 
 fn main() {
     let smoke = std::env::args().any(|a| a == "--smoke");
     let seconds = if smoke { 2.0 } else { 45.0 };
+    let command = if smoke {
+        "cargo bench --bench controller -- --smoke"
+    } else {
+        "cargo bench --bench controller"
+    };
     let (free, contact, fig) = in_process(seconds);
     println!("## Compute time per tick (executor and law, in process)\n");
     println!("| phase | ticks | p50 µs | p99 µs | max µs |");
@@ -252,6 +260,12 @@ fn main() {
         let n = ns.len();
         let (p50, p99, max) = quantiles(ns);
         println!("| {label} | {n} | {p50:.1} | {p99:.1} | {max:.1} |");
+        summary::row(
+            "control tick compute",
+            &format!("{label}, {n} ticks: p50 / p99"),
+            &format!("{p50:.1} µs / {p99:.1} µs"),
+            command,
+        );
     }
     let csv = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/controller_fig11.csv");
     if let Ok(mut file) = std::fs::File::create(&csv) {
@@ -271,6 +285,16 @@ fn main() {
     println!("|---|---|---:|---:|---:|---:|");
     for (rt, load) in [(false, false), (false, true), (true, false), (true, true)] {
         let ((p50, p99, max), late) = across_processes(ticks, rt, load);
+        summary::row(
+            &format!(
+                "control loop across processes, {}, {}",
+                if rt { "SCHED_FIFO 50" } else { "normal scheduling" },
+                if load { "both cores busy" } else { "idle" }
+            ),
+            &format!("{ticks} ticks: state → command p50 / p99; ticks without a timely command"),
+            &format!("{p50:.1} µs / {p99:.1} µs; {:.3} %", 100.0 * late),
+            command,
+        );
         println!(
             "| {} | {} | {p50:.1} | {p99:.1} | {max:.1} | {:.3} % |",
             if rt { "SCHED_FIFO 50" } else { "normal" },

@@ -4,6 +4,9 @@
 //! `cargo bench --bench ipc_latency` runs the full measurement (100,000 samples per iceoryx2
 //! row); `cargo bench --bench ipc_latency -- --smoke` a short one that only checks it all works.
 
+#[path = "summary.rs"]
+mod summary;
+
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -119,6 +122,18 @@ fn main() {
             report.max_us
         );
         p50.insert((row.transport, row.wake, row.points), report.p50_us);
+        if row.wake != "spin" {
+            summary::row(
+                &format!("IPC latency, {} ({})", row.transport, row.wake),
+                &format!("{payload} ({} B), {} samples: p50 / p99", report.bytes, report.samples),
+                &format!("{:.1} µs / {:.1} µs", report.p50_us, report.p99_us),
+                if smoke {
+                    "cargo bench --bench ipc_latency -- --smoke"
+                } else {
+                    "cargo bench --bench ipc_latency"
+                },
+            );
+        }
     }
     if let (Some(iox), Some(uds)) =
         (p50.get(&("iceoryx2", "event", 2_000_000)), p50.get(&("uds", "blocking read", 2_000_000)))

@@ -4,6 +4,9 @@
 //!
 //! `cargo bench --bench planner` (full) or `cargo bench --bench planner -- --smoke`.
 
+#[path = "summary.rs"]
+mod summary;
+
 use std::path::Path;
 use std::time::Instant;
 
@@ -71,6 +74,17 @@ fn main() {
         JobPlan::new(&config, &object.vertices, faces.clone(), &start).expect("watch box plan")
     });
     println!("| poses, 195 planned transitions, cost matrix, order (Held–Karp) | {plan_ms:.1} |");
+    let command = if smoke {
+        "cargo bench --bench planner -- --smoke"
+    } else {
+        "cargo bench --bench planner"
+    };
+    summary::row(
+        "planner",
+        "whole plan of the watch box (poses, 195 transitions, costs, order), median",
+        &format!("{plan_ms:.1} ms"),
+        command,
+    );
     let (segments_ms, waypoints) = timed(runs, || {
         let mut q = start;
         let mut waypoints = 0;
@@ -86,6 +100,12 @@ fn main() {
         waypoints
     });
     println!("| all 65 segments of the job ({waypoints} waypoints at 1 kHz) | {segments_ms:.1} |");
+    summary::row(
+        "planner",
+        &format!("all 65 segments of the job ({waypoints} waypoints), median"),
+        &format!("{segments_ms:.1} ms"),
+        command,
+    );
 
     println!("\n## Face order\n");
     println!("| faces | method | median ms | cost / optimum |");
@@ -129,6 +149,12 @@ fn main() {
         let started = Instant::now();
         let colliding = poses.iter().filter(|q| model.check(q, Phase::Free).is_err()).count();
         let rate = poses.len() as f64 / started.elapsed().as_secs_f64();
+        summary::row(
+            "planner, collision checks (GJK)",
+            &format!("poses {name}"),
+            &format!("{rate:.0} checks/s"),
+            command,
+        );
         println!(
             "| {name} | {} | {:.0} | {:.0} % |",
             poses.len(),

@@ -5,6 +5,9 @@
 //! `cargo bench --bench pointcloud` (full) or `-- --smoke` (smaller clouds). Without pcl-tools
 //! on the PATH the PCL columns say so.
 
+#[path = "summary.rs"]
+mod summary;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
@@ -56,6 +59,15 @@ fn pcl_sor(tool: &Path, input: &Path, output: &Path) -> (f64, Cloud) {
 /// per cent from run to run).
 const SOR_RUNS: usize = 3;
 
+/// The command line of this run, for the summary table.
+fn command() -> &'static str {
+    if std::env::args().any(|a| a == "--smoke") {
+        "cargo bench --bench pointcloud -- --smoke"
+    } else {
+        "cargo bench --bench pointcloud"
+    }
+}
+
 fn sor_row(label: &str, input: &Path, dir: &Path) {
     let cloud = read_pcd(input).unwrap();
     let mut ours_ms = f64::MAX;
@@ -82,6 +94,16 @@ fn sor_row(label: &str, input: &Path, dir: &Path) {
                 ours.len(),
                 pcl_ms / ours_ms,
                 if same { "identical kept set" } else { "DIFFERENT" }
+            );
+            summary::row(
+                "SOR (k = 50, 1.0 σ) vs PCL pcl_outlier_removal",
+                &format!("{label}, {} points: PCL / ours, best of {SOR_RUNS}", cloud.len()),
+                &format!(
+                    "{pcl_ms:.0} ms / {ours_ms:.0} ms = {:.1}×, {}",
+                    pcl_ms / ours_ms,
+                    if same { "identical kept set" } else { "DIFFERENT kept set" }
+                ),
+                command(),
             );
         }
         None => println!(
@@ -183,6 +205,16 @@ fn icp_rows(smoke: bool, dir: &Path) {
             target.len(),
             result.iterations
         );
+        summary::row(
+            "ICP vs PCL pcl_icp",
+            &format!(
+                "ours, {label}, {} → {} points: time; rotation / translation error",
+                source.len(),
+                target.len()
+            ),
+            &format!("{ms:.0} ms; {deg:.4}° / {mm:.4} mm"),
+            command(),
+        );
     }
     if let Some(tool) = on_path("pcl_icp") {
         let started = Instant::now();
@@ -219,6 +251,16 @@ fn icp_rows(smoke: bool, dir: &Path) {
                 "| ICP point-to-point, PCL pcl_icp | {} → {} | {ms:.0} | {deg:.4} | {mm:.4} | 50 max |",
                 source.len(),
                 target.len()
+            );
+            summary::row(
+                "ICP vs PCL pcl_icp",
+                &format!(
+                    "PCL, point-to-point, {} → {} points: time; rotation / translation error",
+                    source.len(),
+                    target.len()
+                ),
+                &format!("{ms:.0} ms; {deg:.4}° / {mm:.4} mm"),
+                command(),
             );
         } else {
             println!("| ICP, PCL pcl_icp | could not read its result | | | | |");

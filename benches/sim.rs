@@ -4,6 +4,9 @@
 //!
 //! `cargo bench --bench sim` (full) or `cargo bench --bench sim -- --smoke`.
 
+#[path = "summary.rs"]
+mod summary;
+
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -105,11 +108,19 @@ fn lockstep_speedup(ticks: u64) -> (f64, f64) {
 fn main() {
     let smoke = std::env::args().any(|a| a == "--smoke");
     let ticks = if smoke { 2_000 } else { 100_000 };
+    let command =
+        if smoke { "cargo bench --bench sim -- --smoke" } else { "cargo bench --bench sim" };
     println!("| tick | ticks | p50 µs | p99 µs | max µs |");
     println!("|---|---:|---:|---:|---:|");
     for (label, contact) in [("free motion", false), ("in contact, top face at 25 N", true)] {
         let (p50, p99, max) = tick_cost(contact, ticks);
         println!("| {label} | {ticks} | {p50:.1} | {p99:.1} | {max:.1} |");
+        summary::row(
+            "simulator tick",
+            &format!("{label}, {ticks} ticks: p50 / p99"),
+            &format!("{p50:.1} µs / {p99:.1} µs"),
+            command,
+        );
     }
     println!();
     println!("| capture | points | best of {} ms |", if smoke { 1 } else { 5 });
@@ -126,5 +137,11 @@ fn main() {
     println!(
         "| simulator + PD hold process | {:.1} | {wall:.2} | {speedup:.1}× |",
         lockstep_ticks as f64 / 1000.0
+    );
+    summary::row(
+        "simulator, lockstep",
+        "speed-up over real time (simulator + PD hold process)",
+        &format!("{speedup:.1}×"),
+        command,
     );
 }

@@ -1,0 +1,319 @@
+//! Whole batches as a user runs them (`sandcell run`, every service a process): wall time and
+//! cell time per object in lockstep and in real time, idle and with both cores busy with other
+//! work (`stress-ng --cpu 2`), the control ticks missed by the controller and the simulator, the
+//! contact force and its error, the safe stops, and the peak memory of the whole process set
+//! (the sum of every process's proportional set size, so shared memory counts once).
+//!
+//! `cargo bench --bench cell`: the default cell (three watch boxes, 45 s per face) in lockstep,
+//! and the quick cell's watch box in real time, idle and loaded. `-- --smoke`: the quick cell in
+//! lockstep, and 30 s of the quick cell in real time under load.
+
+#[path = "summary.rs"]
+mod summary;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use sandcell_ipc::runtime::create_node;
+use sandcell_ipc::services::HEARTBEAT;
+use sandcell_ipc::testing::TestDomain;
+use sandcell_supervisor::journal::Record;
+
+/// One batch to run.
+struct Run {
+    label: &'static str,
+    /// A config under `cells/`.
+    config: &'static str,
+    realtime: bool,
+    loaded: bool,
+    /// Stop the batch (SIGINT) after this long.
+    limit: Option<Duration>,
+}
+
+/// What a run measured.
+#[derive(Debug, Default)]
+struct Outcome {
+    finished: bool,
+    /// (cell s, wall s) per object done.
+    objects: Vec<(f64, f64)>,
+    faces_passed: usize,
+    inspections: usize,
+    /// (mean force, RMS error) per sanded contact, N.
+    contacts: Vec<(f64, f64)>,
+    safe_stops: usize,
+    /// Per 1 kHz service: (ticks, missed ticks, longest tick µs).
+    ticks: BTreeMap<String, (u64, u64, f64)>,
+    peak_pss_mib: f64,
+    wall_s: f64,
+}
+
+/// The cell config `cells/NAME` with its paths made absolute, its state in `state` and its
+/// domain `domain`.
+fn config_copy(name: &str, dir: &Path, domain: &str) -> PathBuf {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(repo.join("cells").join(name)).expect("cell config");
+    let text: String = text
+        .replace("\"../", &format!("\"{}/", repo.display()))
+        .replace("\"quick/", &format!("\"{}/cells/quick/", repo.display()))
+        .lines()
+        .map(|line| {
+            if line.starts_with("state-dir") {
+                format!("state-dir = {:?}", dir.join("state"))
+            } else if line.starts_with("domain") {
+                format!("domain = {domain:?}")
+            } else {
+                line.to_owned()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let path = dir.join("cell.toml");
+    std::fs::write(&path, text).expect("config copy");
+    path
+}
+
+/// The processes whose parent is `pid`, and `pid`.
+fn process_set(pid: u32) -> Vec<u32> {
+    let mut set = vec![pid];
+    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Some(child) = entry.file_name().to_str().and_then(|n| n.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else { continue };
+        let ppid = stat.rsplit(')').next().and_then(|rest| rest.split_whitespace().nth(1));
+        if ppid.and_then(|p| p.parse::<u32>().ok()) == Some(pid) {
+            set.push(child);
+        }
+    }
+    set
+}
+
+/// Proportional set size of `pid`, KiB.
+fn pss_kib(pid: u32) -> u64 {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/smaps_rollup")).unwrap_or_default();
+    text.lines()
+        .find_map(|l| l.strip_prefix("Pss:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap_or(0)
+}
+
+fn stress_ng() -> Option<Child> {
+    match Command::new("stress-ng")
+        .args(["--cpu", "2", "--cpu-method", "matrixprod", "--quiet"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+    {
+        Ok(child) => Some(child),
+        Err(error) => {
+            println!(
+                "stress-ng cannot be started ({error}): install it (`apt-get install stress-ng`; \
+                 benches/run does) for the loaded run"
+            );
+            None
+        }
+    }
+}
+
+fn run(spec: &Run) -> Option<Outcome> {
+    let domain = TestDomain::new(spec.label);
+    let dir = std::env::temp_dir().join(format!("sandcell-bench-{}", domain.name()));
+    std::fs::create_dir_all(&dir).expect("bench folder");
+    let config = config_copy(spec.config, &dir, domain.name());
+    let mut load = if spec.loaded { Some(stress_ng()?) } else { None };
+    let mut command = Command::new(env!("CARGO_BIN_EXE_sandcell"));
+    command.arg("run").arg("--config").arg(&config).arg("--new-batch");
+    if spec.realtime {
+        command.arg("--realtime");
+    }
+    for (key, value) in domain.env() {
+        command.env(key, value);
+    }
+    let started = Instant::now();
+    let mut supervisor =
+        command.stdout(Stdio::null()).stderr(Stdio::null()).spawn().expect("sandcell run");
+    let node = create_node("bench-cell", domain.domain()).expect("node");
+    let heartbeats = HEARTBEAT.receiver(&node, 256).expect("heartbeats");
+    let mut outcome = Outcome::default();
+    // Per (service, pid): ticks, misses, longest tick.
+    let mut beats: BTreeMap<(String, u32), (u64, u64, u64)> = BTreeMap::new();
+    let mut interrupted = false;
+    let status = loop {
+        while let Ok(Some(sample)) = heartbeats.receive() {
+            let beat = *sample.payload();
+            let entry = beats.entry((beat.service.as_str().to_owned(), beat.pid)).or_default();
+            *entry = (beat.ticks, beat.deadline_misses, entry.2.max(beat.max_tick_ns));
+        }
+        let pss: u64 = process_set(supervisor.id()).into_iter().map(pss_kib).sum();
+        outcome.peak_pss_mib = outcome.peak_pss_mib.max(pss as f64 / 1024.0);
+        if let Some(status) = supervisor.try_wait().expect("wait") {
+            break status;
+        }
+        if !interrupted && spec.limit.is_some_and(|limit| started.elapsed() > limit) {
+            // SAFETY: plain syscall on the process this benchmark started.
+            unsafe { libc::kill(supervisor.id() as libc::pid_t, libc::SIGINT) };
+            interrupted = true;
+        }
+        std::thread::sleep(Duration::from_millis(250));
+    };
+    outcome.wall_s = started.elapsed().as_secs_f64();
+    if let Some(load) = &mut load {
+        let _ = load.kill();
+        let _ = load.wait();
+    }
+    drop(heartbeats);
+    drop(node);
+    for ((service, _), (ticks, missed, max_ns)) in beats {
+        if ticks == 0 || !matches!(service.as_str(), "sim" | "controller") {
+            continue;
+        }
+        let entry = outcome.ticks.entry(service).or_default();
+        entry.0 += ticks;
+        entry.1 += missed;
+        entry.2 = entry.2.max(max_ns as f64 / 1000.0);
+    }
+    let journal = std::fs::read_to_string(dir.join("state/journal.jsonl")).unwrap_or_default();
+    for record in journal.lines().filter_map(|l| serde_json::from_str::<Record>(l).ok()) {
+        match record {
+            Record::ObjectDone { cell_s, wall_s, .. } => outcome.objects.push((cell_s, wall_s)),
+            Record::FaceDone { passed: true, .. } => outcome.faces_passed += 1,
+            Record::Inspected { .. } => outcome.inspections += 1,
+            Record::Sanded { force_mean_n, force_rms_error_n, .. } => {
+                outcome.contacts.push((force_mean_n, force_rms_error_n))
+            }
+            Record::Incident { what, .. } if what.contains("segment") => outcome.safe_stops += 1,
+            Record::BatchEnded { how, .. } => outcome.finished = how == "done",
+            _ => {}
+        }
+    }
+    if !(status.success() || interrupted) {
+        println!("{}: `sandcell run` ended with {status}", spec.label);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Some(outcome)
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    if n == 0 { f64::NAN } else { sum / n as f64 }
+}
+
+fn main() {
+    let smoke = std::env::args().any(|a| a == "--smoke");
+    let runs = if smoke {
+        vec![
+            Run {
+                label: "lockstep quick cell",
+                config: "quick.toml",
+                realtime: false,
+                loaded: false,
+                limit: None,
+            },
+            Run {
+                label: "real time quick cell, loaded, 30 s",
+                config: "quick.toml",
+                realtime: true,
+                loaded: true,
+                limit: Some(Duration::from_secs(30)),
+            },
+        ]
+    } else {
+        vec![
+            Run {
+                label: "lockstep default cell",
+                config: "sim.toml",
+                realtime: false,
+                loaded: false,
+                limit: None,
+            },
+            Run {
+                label: "real time quick cell, idle",
+                config: "quick.toml",
+                realtime: true,
+                loaded: false,
+                limit: None,
+            },
+            Run {
+                label: "real time quick cell, loaded",
+                config: "quick.toml",
+                realtime: true,
+                loaded: true,
+                limit: None,
+            },
+        ]
+    };
+    let command =
+        if smoke { "cargo bench --bench cell -- --smoke" } else { "cargo bench --bench cell" };
+    println!("## Whole batches\n");
+    println!(
+        "| run | objects done | faces passed / inspections | cell s per object | wall s per object \
+         | contact force N (mean) | force RMS error N (mean) | safe stops | controller ticks missed \
+         | simulator ticks missed | longest tick µs (controller) | peak memory MiB (PSS) | wall s |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for spec in &runs {
+        let Some(o) = run(spec) else {
+            println!("| {} | not run: stress-ng missing | | | | | | | | | | | |", spec.label);
+            continue;
+        };
+        let per_object = |f: fn(&(f64, f64)) -> f64| {
+            if o.objects.is_empty() {
+                "n/a".to_owned()
+            } else {
+                format!("{:.1}", mean(o.objects.iter().map(f)))
+            }
+        };
+        let (cell, wall) = (per_object(|x| x.0), per_object(|x| x.1));
+        let force = mean(o.contacts.iter().map(|c| c.0));
+        let rms = mean(o.contacts.iter().map(|c| c.1));
+        let ticks = |s: &str| {
+            o.ticks.get(s).map_or("n/a".to_owned(), |(n, missed, _)| format!("{missed} of {n}"))
+        };
+        let longest = o.ticks.get("controller").map_or(f64::NAN, |t| t.2);
+        println!(
+            "| {} | {}{} | {} / {} | {cell} | {wall} | {force:.2} | {rms:.2} | {} | {} | {} | {longest:.0} | {:.0} | {:.0} |",
+            spec.label,
+            o.objects.len(),
+            if o.finished { "" } else { " (not finished)" },
+            o.faces_passed,
+            o.inspections,
+            o.safe_stops,
+            ticks("controller"),
+            ticks("sim"),
+            o.peak_pss_mib,
+            o.wall_s
+        );
+        let area = format!("batch, {}", spec.label);
+        if !o.objects.is_empty() {
+            summary::row(
+                &area,
+                "cell time / wall time per object",
+                &format!("{cell} s / {wall} s"),
+                command,
+            );
+        }
+        if spec.realtime {
+            summary::row(&area, "control ticks missed (controller)", &ticks("controller"), command);
+            summary::row(
+                &area,
+                "contact force, RMS force error",
+                &format!("{force:.2} N, {rms:.2} N"),
+                command,
+            );
+            summary::row(
+                &area,
+                "safe stops (all recovered unless not finished)",
+                &o.safe_stops.to_string(),
+                command,
+            );
+        }
+        summary::row(
+            &area,
+            "peak memory of the process set (PSS)",
+            &format!("{:.0} MiB", o.peak_pss_mib),
+            command,
+        );
+    }
+}
