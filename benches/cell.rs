@@ -132,8 +132,9 @@ fn run(spec: &Run) -> Option<Outcome> {
         command.env(key, value);
     }
     let started = Instant::now();
+    let errors = std::fs::File::create(dir.join("run.err")).expect("stderr file");
     let mut supervisor =
-        command.stdout(Stdio::null()).stderr(Stdio::null()).spawn().expect("sandcell run");
+        command.stdout(Stdio::null()).stderr(errors).spawn().expect("sandcell run");
     let node = create_node("bench-cell", domain.domain()).expect("node");
     let heartbeats = HEARTBEAT.receiver(&node, 256).expect("heartbeats");
     let mut outcome = Outcome::default();
@@ -189,7 +190,9 @@ fn run(spec: &Run) -> Option<Outcome> {
         }
     }
     if !(status.success() || interrupted) {
-        println!("{}: `sandcell run` ended with {status}", spec.label);
+        let errors = std::fs::read_to_string(dir.join("run.err")).unwrap_or_default();
+        let tail: Vec<&str> = errors.lines().rev().take(5).collect();
+        println!("{}: `sandcell run` ended with {status}: {}", spec.label, tail.join(" / "));
     }
     let _ = std::fs::remove_dir_all(&dir);
     Some(outcome)
@@ -266,14 +269,15 @@ fn main() {
             }
         };
         let (cell, wall) = (per_object(|x| x.0), per_object(|x| x.1));
-        let force = mean(o.contacts.iter().map(|c| c.0));
-        let rms = mean(o.contacts.iter().map(|c| c.1));
+        let figure = |v: f64| if v.is_finite() { format!("{v:.2}") } else { "n/a".to_owned() };
+        let force = figure(mean(o.contacts.iter().map(|c| c.0)));
+        let rms = figure(mean(o.contacts.iter().map(|c| c.1)));
         let ticks = |s: &str| {
             o.ticks.get(s).map_or("n/a".to_owned(), |(n, missed, _)| format!("{missed} of {n}"))
         };
-        let longest = o.ticks.get("controller").map_or(f64::NAN, |t| t.2);
+        let longest = o.ticks.get("controller").map_or("n/a".to_owned(), |t| format!("{:.0}", t.2));
         println!(
-            "| {} | {}{} | {} / {} | {cell} | {wall} | {force:.2} | {rms:.2} | {} | {} | {} | {longest:.0} | {:.0} | {:.0} |",
+            "| {} | {}{} | {} / {} | {cell} | {wall} | {force} | {rms} | {} | {} | {} | {longest} | {:.0} | {:.0} |",
             spec.label,
             o.objects.len(),
             if o.finished { "" } else { " (not finished)" },
@@ -299,7 +303,7 @@ fn main() {
             summary::row(
                 &area,
                 "contact force, RMS force error",
-                &format!("{force:.2} N, {rms:.2} N"),
+                &format!("{force} N, {rms} N"),
                 command,
             );
             summary::row(
