@@ -69,7 +69,27 @@ impl Batch {
             let unique: BTreeSet<u32> = done.iter().map(|(f, _)| *f).collect();
             assert_eq!(done.len(), faces, "object {object}: {done:?}");
             assert_eq!(unique.len(), faces, "object {object}: a face done twice: {done:?}");
-            assert!(done.iter().all(|(_, passed)| *passed), "object {object}: {done:?}");
+            let failures: Vec<String> = r
+                .iter()
+                .filter_map(|x| match x {
+                    Record::Inspected {
+                        object: o,
+                        face,
+                        attempt,
+                        passed: false,
+                        reasons,
+                        displacement_mm,
+                        ..
+                    } if *o == object => Some(format!(
+                        "face {face} attempt {attempt}: {reasons} ({displacement_mm:.3} mm)"
+                    )),
+                    _ => None,
+                })
+                .collect();
+            assert!(
+                done.iter().all(|(_, passed)| *passed),
+                "object {object}: {done:?}: {failures:#?}"
+            );
             let (cell_s, wall_s) = r
                 .iter()
                 .find_map(|x| match x {
@@ -120,11 +140,7 @@ fn a_batch_of_three_watch_boxes_in_lockstep_passes_every_face() {
     batch.check(3, sandable_faces("watch_box.toml"));
 }
 
-/// Not yet: 11 of the hex box's 13 faces pass on their first attempt; two of its faces fail
-/// all three attempts with the sanding done (displacement about −0.2 mm) but too little of the
-/// face seen in the after-scan at the planned inspection pose (coverage below 50 %).
 #[test]
-#[ignore = "two faces of the hex box are reworked: too little of them seen at their inspection pose"]
 fn the_simulators_second_object_the_hex_box_passes_every_face() {
     let batch = run_batch("e2ehex", |t| t.replace("watch_box.toml", "hex_box.toml"));
     batch.check(1, sandable_faces("hex_box.toml"));

@@ -155,8 +155,15 @@ struct Frame {
 impl Frame {
     fn new(face: &FaceGeometry) -> Self {
         let n = face.normal;
+        // u along the polygon's longest edge: the coverage grid then tiles a narrow face (a
+        // chamfer strip) along its length instead of cutting across it.
+        let longest = (0..face.polygon.len())
+            .map(|i| face.polygon[(i + 1) % face.polygon.len()] - face.polygon[i])
+            .max_by(|a, b| a.norm_squared().total_cmp(&b.norm_squared()))
+            .map(|e| e - n * n.dot(&e))
+            .filter(|e| e.norm() > 1e-9);
         let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
-        let u = (helper - n * n.dot(&helper)).normalize();
+        let u = longest.unwrap_or(helper - n * n.dot(&helper)).normalize();
         let v = n.cross(&u);
         let origin = n * face.offset;
         let polygon = face
@@ -235,6 +242,16 @@ pub fn inspect(
         return Err(InspectError::BadPolygon(face.polygon.len()));
     }
     let frame = Frame::new(face);
+    // On a face narrower than two margins and a coverage cell (a chamfer strip a few mm
+    // wide), the cells are as wide as the strip left inside the margins, so that a row of
+    // them tiles it (with u along the face's longest edge).
+    let n = frame.polygon.len() as f64;
+    let centre = frame.polygon.iter().fold((0.0, 0.0), |(x, y), p| (x + p.0 / n, y + p.1 / n));
+    let inner_width = 2.0 * (frame.inset(centre) - params.edge_margin_m);
+    let params = &InspectParams {
+        coverage_cell_m: params.coverage_cell_m.min(inner_width.max(1e-3)),
+        ..*params
+    };
     let before_points = face_points(face, &frame, before, params);
     let after_points = face_points(face, &frame, after, params);
     if before_points.is_empty() {
@@ -339,6 +356,43 @@ mod tests {
         let result = inspect(&square(), &grid(0.0002, 3), &grid(0.0002, 3), &params).unwrap();
         assert_eq!(result.reasons, vec![FailReason::Overexposed, FailReason::NotMoved]);
         assert!(result.explain(&params).contains("overexposed"));
+    }
+
+    #[test]
+    fn a_narrow_diagonal_strip_fully_seen_is_fully_covered() {
+        // A chamfer strip 8.5 mm wide and 60 mm long, diagonal in the plane z = 0.05, seen as
+        // a 0.5 mm lattice: the coverage cells narrowed to the strip inside the margins and
+        // laid along it still find it fully covered. (The hex box's chamfers in
+        // tests/end_to_end.rs are the case that failed with 5 mm cells across the strip.)
+        let along = Vector3::new(1.0, 1.0, 0.0).normalize();
+        let across = Vector3::new(-1.0, 1.0, 0.0).normalize();
+        let c = Vector3::new(0.0, 0.0, 0.05);
+        let corner = |a: f64, b: f64| Point3::from(c + along * a + across * b);
+        let strip = FaceGeometry {
+            normal: Vector3::z(),
+            offset: 0.05,
+            polygon: vec![
+                corner(-0.03, -0.00425),
+                corner(0.03, -0.00425),
+                corner(0.03, 0.00425),
+                corner(-0.03, 0.00425),
+            ],
+        };
+        let scan = |height: f64| -> Vec<Sample> {
+            let mut points = Vec::new();
+            for i in 0..120 {
+                for j in 0..17 {
+                    let p = c
+                        + along * (-0.03 + 0.0005 * f64::from(i))
+                        + across * (-0.004 + 0.0005 * f64::from(j));
+                    points.push(([p.x as f32, p.y as f32, (p.z + height) as f32], 0.4));
+                }
+            }
+            points
+        };
+        let result = inspect(&strip, &scan(0.0002), &scan(0.0), &InspectParams::default()).unwrap();
+        assert!(result.coverage > 0.9, "{result:?}");
+        assert!(result.passed(), "{result:?}");
     }
 
     #[test]
