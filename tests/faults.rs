@@ -5,6 +5,9 @@
 //! are restarts of its publisher that the cell accounts for (no lost sample within one
 //! publisher's life), no process outlives its supervisor, and nothing of the domain is left.
 //!
+//! The hardware drivers, which run only against their devices in a real-time cell, are killed
+//! and hung in a second test, with the cell paused.
+//!
 //! `SANDCELL_FAULT_SEED=N cargo test --test faults` replays schedule N (the seed is printed).
 
 mod common;
@@ -29,6 +32,10 @@ use sandcell_ipc::services::Topic;
 use sandcell_ipc::services::{CELL_STATE, CONTROLLER_STATUS, JOINT_COMMAND, JOINT_STATE, WRENCH};
 use sandcell_ipc::testing::TestDomain;
 use sandcell_supervisor::journal::Record;
+
+/// One cell at a time: the stream checks read 1 kHz streams that a second cell's load could
+/// make a reader miss.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// What a fault does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -197,6 +204,7 @@ fn signal(pid: u32, signal: libc::c_int) {
 
 #[test]
 fn a_batch_survives_a_seeded_schedule_of_killed_hung_and_restarted_processes() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let seed: u64 =
         std::env::var("SANDCELL_FAULT_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(20261215);
     let faults = schedule(seed);
@@ -381,4 +389,156 @@ fn a_batch_survives_a_seeded_schedule_of_killed_hung_and_restarted_processes() {
         "{} service processes over the batch, none left; nothing of the domain left",
         pids_seen.len()
     );
+}
+
+/// The hardware drivers (a Net F/T force-sensor driver against a fake device, a file scanner)
+/// killed and hung in a real-time cell that waits paused: each is found dead or hung, restarted
+/// and journalled; the wrench stream's only breaks are the driver's restarts; no process is
+/// left and nothing of the domain.
+#[test]
+fn killed_and_hung_drivers_are_restarted_and_their_streams_resume() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    use sandcell_ipc::services::SENSOR_STATUS;
+    use sandcell_pointcloud::{Cloud, pcd};
+
+    let fake =
+        sandcell_netft::fake::FakeNetFt::start("127.0.0.1:0".parse().unwrap(), 1000).unwrap();
+    let domain = TestDomain::new("drivers");
+    let cell = CellDir::with("drivers", |text| {
+        text.replace("clock = \"lockstep\"", "clock = \"realtime\"")
+            .replace(
+                "[devices.sensor]\nbackend = \"sim\"",
+                &format!(
+                    "[devices.sensor]\nbackend = \"netft\"\nnetft = {{ address = \"{}\", bind = \
+                     \"127.0.0.1:0\" }}\n\n[services.sensor]\nbuiltin = \"netft\"",
+                    fake.addr()
+                ),
+            )
+            .replace(
+                "[devices.scanner]\nbackend = \"sim\"",
+                "[devices.scanner]\nbackend = \"files\"\nfiles = { folder = \"scans\" }\n\n\
+                 [services.scanner]\nbuiltin = \"scanner-files\"",
+            )
+    });
+    let scans = cell.0.join("scans");
+    std::fs::create_dir_all(&scans).unwrap();
+    let mut view = Cloud::default();
+    for i in 0..2000 {
+        view.push([0.3 + i as f32 * 1e-5, 0.0, 0.3], 0.5);
+    }
+    pcd::write_pcd(&scans.join("v0.pcd"), &view, pcd::Encoding::Binary).unwrap();
+    std::fs::write(scans.join("views.toml"), "[[view]]\nfile = \"v0.pcd\"\nq = [0, 0, 0, 0]\n")
+        .unwrap();
+    let config = cell.config();
+    assert!(std::fs::read_to_string(&config).unwrap().contains("scanner-files"));
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let watcher = {
+        let (domain, stop) = (domain.domain().clone(), Arc::clone(&stop));
+        std::thread::spawn(move || watch_streams(domain, stop))
+    };
+    let node = create_node("fault-injector", domain.domain()).unwrap();
+    let states = CELL_STATE.receiver(&node, 16).unwrap();
+    let sensor_status = SENSOR_STATUS.receiver(&node, 16).unwrap();
+    let mut last = None;
+    let mut supervisor = spawn(&domain, "supervisor", &["run", "--config", &config, "--paused"]);
+    let mut pids_seen: BTreeSet<u32> = BTreeSet::new();
+    let mut restarts: BTreeMap<String, u32> = BTreeMap::new();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        assert!(Instant::now() < deadline, "never paused with both drivers running");
+        if let Some(s) = newest(&states, &mut last, Duration::from_millis(50)) {
+            note(&s, &mut pids_seen, &mut restarts);
+            if s.state() == Some(JobState::Paused)
+                && pid_of(&s, "sensor") != 0
+                && pid_of(&s, "scanner") != 0
+            {
+                break;
+            }
+        }
+    }
+    let faults = [("sensor", libc::SIGKILL), ("sensor", libc::SIGSTOP), ("scanner", libc::SIGKILL)];
+    for (victim, sig) in faults {
+        // Streaming before each fault.
+        std::thread::sleep(Duration::from_millis(500));
+        let pid = pid_of(&last.unwrap(), victim);
+        signal(pid, sig);
+        println!("signal {sig} to {victim} (pid {pid})");
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            assert!(Instant::now() < deadline, "{victim} not restarted");
+            if let Some(s) = newest(&states, &mut last, Duration::from_millis(50)) {
+                note(&s, &mut pids_seen, &mut restarts);
+                let new = pid_of(&s, victim);
+                let healthy = s.services().iter().any(|h| {
+                    h.name.as_str() == victim
+                        && h.health == sandcell_ipc::msg::Health::Healthy.code()
+                });
+                // Back, and ready (the sensor biased and streaming): the next fault hits a
+                // running driver.
+                if new != 0 && new != pid && alive(new) && healthy {
+                    break;
+                }
+            }
+        }
+        assert!(!alive(pid), "{victim} (pid {pid}) outlived its fault");
+    }
+    // The restarted driver streams again: a fresh status from it.
+    std::thread::sleep(Duration::from_millis(500));
+    while sensor_status.receive().unwrap().is_some() {}
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let status = loop {
+        if let Some(sample) = sensor_status.receive().unwrap() {
+            break *sample.payload();
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no status from the restarted driver: {:?}",
+            fake.stats()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(status.received > 0, "{status:?}");
+    assert!(fake.stats().streaming);
+
+    let (ok, text) = common::cell::cell_command(&domain, &config, &["abort"]);
+    assert!(ok, "{text}");
+    let _ = supervisor.wait_exit(Duration::from_secs(60));
+    stop.store(true, Ordering::Relaxed);
+    let streams = watcher.join().unwrap();
+    drop((states, sensor_status, node));
+
+    let incidents: Vec<(String, String)> = cell
+        .journal()
+        .into_iter()
+        .filter_map(|r| match r {
+            Record::Incident { service, what, .. } => Some((service, what)),
+            _ => None,
+        })
+        .collect();
+    println!("incidents: {incidents:#?}");
+    let count = |service: &str| incidents.iter().filter(|(s, _)| s == service).count();
+    assert_eq!(count("sensor"), 2, "{incidents:#?}");
+    assert_eq!(count("scanner"), 1, "{incidents:#?}");
+    assert!(
+        incidents.iter().any(|(s, what)| s == "sensor" && what.contains("no heartbeat")),
+        "the stopped driver is found hung by its silent heartbeat: {incidents:#?}"
+    );
+    let wrench = &streams["wrench"];
+    println!(
+        "wrench: {} samples, {} restarts of the driver (the cell counted {}), {} lost",
+        wrench.samples,
+        wrench.restarts,
+        restarts.get("sensor").copied().unwrap_or(0),
+        wrench.lost
+    );
+    assert_eq!(wrench.restarts, 2, "{wrench:?}");
+    assert_eq!(u64::from(restarts.get("sensor").copied().unwrap_or(0)), 2);
+    assert_eq!(wrench.lost, 0, "{wrench:?}");
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while pids_seen.iter().any(|p| alive(*p)) {
+        assert!(Instant::now() < deadline, "orphans");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
 }
