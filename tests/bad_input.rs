@@ -21,7 +21,7 @@ use std::time::Duration;
 use common::cell::{CellDir, cell_command, faces_done, wait_for};
 use common::spawn;
 use sandcell_ipc::msg::{
-    CloudFrame, CloudHeader, CloudPurpose, MAX_CLOUD_POINTS, ModelerOp, ModelerRequest, Point,
+    CloudFrame, CloudHeader, CloudPurpose, MAX_CLOUD_POINTS, ModelerOp, Point,
     ReplyCode,
 };
 use sandcell_ipc::runtime::create_node;
@@ -125,13 +125,7 @@ fn a_running_modeler_refuses_empty_and_non_finite_views_and_then_builds_from_goo
         let mut clouds = SCANNER_CLOUD.sender(&node).unwrap();
         let client = MODELER_COMMAND.client(&node).unwrap();
         let call = |op: ModelerOp, scan_set_id: u64, view_count: u32| {
-            let request = ModelerRequest {
-                request_id: scan_set_id * 10 + op.code() as u64,
-                scan_set_id,
-                op: op.code(),
-                view_count,
-            };
-            client.call(request, Duration::from_secs(120)).unwrap()
+            common::modeler_call(&client, op, scan_set_id, view_count)
         };
         let header = |scan_set_id: u64, view: u32, views: u32| CloudHeader {
             cloud_id: scan_set_id * 100 + u64::from(view),

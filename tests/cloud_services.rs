@@ -9,7 +9,7 @@ use std::time::Duration;
 use common::spawn;
 use nalgebra::Vector4;
 use sandcell_ipc::msg::{
-    CloudFrame, CloudHeader, CloudPurpose, InspectorRequest, ModelerOp, ModelerRequest, Point,
+    CloudFrame, CloudHeader, CloudPurpose, InspectorRequest, ModelerOp, Point,
     ReplyCode, Verdict,
 };
 use sandcell_ipc::runtime::create_node;
@@ -45,13 +45,7 @@ fn the_modeler_and_inspector_processes_turn_scans_into_a_model_and_verdicts() {
         let modeler_client = MODELER_COMMAND.client(&node).unwrap();
         let inspector_client = INSPECTOR_COMMAND.client(&node).unwrap();
         let call = |op: ModelerOp, scan_set_id: u64, view_count: u32| {
-            let request = ModelerRequest {
-                request_id: scan_set_id * 10 + op.code() as u64,
-                scan_set_id,
-                op: op.code(),
-                view_count,
-            };
-            modeler_client.call(request, Duration::from_secs(120)).unwrap()
+            common::modeler_call(&modeler_client, op, scan_set_id, view_count)
         };
 
         let out_of_order = call(ModelerOp::Build, 99, 9);

@@ -170,6 +170,15 @@ fn watch_streams(domain: Domain, stop: Arc<AtomicBool>) -> BTreeMap<&'static str
     logs
 }
 
+/// [`watch_streams`] in a thread of its own: the flag that stops it and its handle.
+fn start_watching(
+    domain: &TestDomain,
+) -> (Arc<AtomicBool>, std::thread::JoinHandle<BTreeMap<&'static str, StreamLog>>) {
+    let stop = Arc::new(AtomicBool::new(false));
+    let (domain, flag) = (domain.domain().clone(), Arc::clone(&stop));
+    (stop, std::thread::spawn(move || watch_streams(domain, flag)))
+}
+
 /// The newest cell state, waiting up to `timeout` for one.
 fn newest(
     states: &Receiver<CellState>,
@@ -223,11 +232,7 @@ fn a_batch_survives_a_seeded_schedule_of_killed_hung_and_restarted_processes() {
     let domain = TestDomain::new("faults");
     let cell = CellDir::new("faults");
     let config = cell.config();
-    let stop = Arc::new(AtomicBool::new(false));
-    let watcher = {
-        let (domain, stop) = (domain.domain().clone(), Arc::clone(&stop));
-        std::thread::spawn(move || watch_streams(domain, stop))
-    };
+    let (stop, watcher) = start_watching(&domain);
     let node = create_node("fault-injector", domain.domain()).unwrap();
     let states = CELL_STATE.receiver(&node, 16).unwrap();
     let mut last = None;
@@ -432,11 +437,7 @@ fn killed_and_hung_drivers_are_restarted_and_their_streams_resume() {
     let config = cell.config();
     assert!(std::fs::read_to_string(&config).unwrap().contains("scanner-files"));
 
-    let stop = Arc::new(AtomicBool::new(false));
-    let watcher = {
-        let (domain, stop) = (domain.domain().clone(), Arc::clone(&stop));
-        std::thread::spawn(move || watch_streams(domain, stop))
-    };
+    let (stop, watcher) = start_watching(&domain);
     let node = create_node("fault-injector", domain.domain()).unwrap();
     let states = CELL_STATE.receiver(&node, 16).unwrap();
     let sensor_status = SENSOR_STATUS.receiver(&node, 16).unwrap();

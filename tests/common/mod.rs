@@ -133,6 +133,26 @@ impl Drop for Proc {
     }
 }
 
+/// Asks the modeler for `op` on scan set `scan_set_id` of `view_count` views (the request id
+/// made from both), waiting up to 120 s for the reply.
+pub fn modeler_call(
+    client: &sandcell_ipc::port::Client<
+        sandcell_ipc::msg::ModelerRequest,
+        sandcell_ipc::msg::ModelerReply,
+    >,
+    op: sandcell_ipc::msg::ModelerOp,
+    scan_set_id: u64,
+    view_count: u32,
+) -> sandcell_ipc::msg::ModelerReply {
+    let request = sandcell_ipc::msg::ModelerRequest {
+        request_id: scan_set_id * 10 + op.code() as u64,
+        scan_set_id,
+        op: op.code(),
+        view_count,
+    };
+    client.call(request, Duration::from_secs(120)).unwrap()
+}
+
 /// Disk blocks actually used by the domain's shared-memory files, bytes (tmpfs allocates a page
 /// only when it is written, so this is the physical memory the files hold).
 pub fn shm_bytes_used(domain: &TestDomain) -> u64 {
