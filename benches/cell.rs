@@ -131,12 +131,12 @@ fn run(spec: &Run) -> Option<Outcome> {
     for (key, value) in domain.env() {
         command.env(key, value);
     }
+    let node = create_node("bench-cell", domain.domain()).expect("node");
+    let heartbeats = HEARTBEAT.receiver(&node, 256).expect("heartbeats");
     let started = Instant::now();
     let errors = std::fs::File::create(dir.join("run.err")).expect("stderr file");
     let mut supervisor =
         command.stdout(Stdio::null()).stderr(errors).spawn().expect("sandcell run");
-    let node = create_node("bench-cell", domain.domain()).expect("node");
-    let heartbeats = HEARTBEAT.receiver(&node, 256).expect("heartbeats");
     let mut outcome = Outcome::default();
     // Per (service, pid): ticks, misses, longest tick.
     let mut beats: BTreeMap<(String, u32), (u64, u64, u64)> = BTreeMap::new();

@@ -21,8 +21,7 @@ use std::time::Duration;
 use common::cell::{CellDir, cell_command, faces_done, wait_for};
 use common::spawn;
 use sandcell_ipc::msg::{
-    CloudFrame, CloudHeader, CloudPurpose, MAX_CLOUD_POINTS, ModelerOp, Point,
-    ReplyCode,
+    CloudFrame, CloudHeader, CloudPurpose, MAX_CLOUD_POINTS, ModelerOp, Point, ReplyCode,
 };
 use sandcell_ipc::runtime::create_node;
 use sandcell_ipc::services::{MODELER_COMMAND, SCANNER_CLOUD};

@@ -9,8 +9,7 @@ use std::time::Duration;
 use common::spawn;
 use nalgebra::Vector4;
 use sandcell_ipc::msg::{
-    CloudFrame, CloudHeader, CloudPurpose, InspectorRequest, ModelerOp, Point,
-    ReplyCode, Verdict,
+    CloudFrame, CloudHeader, CloudPurpose, InspectorRequest, ModelerOp, Point, ReplyCode, Verdict,
 };
 use sandcell_ipc::runtime::create_node;
 use sandcell_ipc::services::{INSPECTOR_COMMAND, MODELER_COMMAND, OBJECT_MODEL, SCANNER_CLOUD};

@@ -44,7 +44,28 @@ pub enum DomainError {
         /// The rejected path.
         root: String,
     },
+    /// The domain's event sockets would have paths longer than a Unix socket allows.
+    #[error(
+        "the iceoryx2 root {root:?} and domain {name:?} give event socket paths of up to {length} \
+         bytes, above the {SOCKET_PATH_MAX} a Unix socket path may have: give a shorter domain \
+         name or iceoryx2 root (${DOMAIN_ENV}, ${IPC_ROOT_ENV}, or the cell config's `domain` and \
+         `ipc-root`)"
+    )]
+    PathTooLong {
+        /// The root directory.
+        root: String,
+        /// The domain name.
+        name: String,
+        /// The longest socket path, bytes.
+        length: usize,
+    },
 }
+
+/// The longest path a Unix domain socket may have, bytes (`sun_path` less its terminating NUL).
+pub const SOCKET_PATH_MAX: usize = 107;
+
+/// iceoryx2 names an event socket `<root><prefix><id>.event`, the id a u128 in decimal.
+const EVENT_SOCKET_TAIL: usize = 39 + ".event".len();
 
 /// A file of the domain is open to another local user.
 #[derive(Debug, thiserror::Error)]
@@ -95,6 +116,18 @@ impl Domain {
         Ok(Self { name: name.to_owned(), root: None })
     }
 
+    /// Checks that the domain's longest event socket path fits in a Unix socket address (with
+    /// a root of its own the domain is checked when the root is set; with iceoryx2's default
+    /// root, when a node is created).
+    pub fn check_paths(&self) -> Result<(), DomainError> {
+        let root = self.root_dir().to_string_lossy().into_owned();
+        let length = root.len() + self.prefix().len() + EVENT_SOCKET_TAIL;
+        if length > SOCKET_PATH_MAX {
+            return Err(DomainError::PathTooLong { root, name: self.name.clone(), length });
+        }
+        Ok(())
+    }
+
     /// The same domain with its non-shared-memory files (service descriptions, node records,
     /// event sockets) under `root` instead of iceoryx2's default.
     pub fn with_root(mut self, root: impl Into<PathBuf>) -> Result<Self, DomainError> {
@@ -109,6 +142,7 @@ impl Domain {
         iceoryx2::prelude::Path::new(root.to_string_lossy().as_bytes())
             .map_err(|_| DomainError::InvalidRoot { root: text })?;
         self.root = Some(root);
+        self.check_paths()?;
         Ok(self)
     }
 
@@ -283,6 +317,21 @@ mod tests {
         let domain = Domain::new("line3").unwrap();
         assert_eq!(domain.prefix(), "iox2_sc_line3_");
         assert_eq!(domain.iceoryx2_config().global.prefix.to_string(), "iox2_sc_line3_");
+    }
+
+    #[test]
+    fn a_domain_whose_event_sockets_would_not_fit_a_socket_path_is_refused() {
+        let name = "a".repeat(30);
+        let ok = Domain::new(&name).unwrap().with_root("/tmp/short").unwrap();
+        assert!(ok.check_paths().is_ok());
+        let long_root = format!("/tmp/{}", "r".repeat(40));
+        let error = Domain::new(&name).unwrap().with_root(&long_root).unwrap_err();
+        assert!(
+            matches!(error, DomainError::PathTooLong { length, .. } if length > SOCKET_PATH_MAX)
+        );
+        assert!(error.to_string().contains("shorter domain"), "{error}");
+        let default_root = Domain::new(&"d".repeat(MAX_DOMAIN_LEN)).unwrap();
+        assert!(default_root.check_paths().is_err(), "{:?}", default_root.root_dir());
     }
 
     #[test]

@@ -18,7 +18,9 @@ impl TestDomain {
     pub fn new(tag: &str) -> Self {
         static COUNTER: AtomicU32 = AtomicU32::new(0);
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let tag: String = tag.chars().filter(|c| c.is_ascii_alphanumeric()).take(16).collect();
+        // Short: the domain's event sockets live under a root named after it, and a Unix
+        // socket path has at most 107 bytes.
+        let tag: String = tag.chars().filter(|c| c.is_ascii_alphanumeric()).take(8).collect();
         let name = format!("t{}{}x{}", tag, std::process::id(), n);
         let root = std::env::temp_dir().join(format!("sandcell-{name}"));
         let domain = Domain::new(&name)

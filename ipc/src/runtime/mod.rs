@@ -62,6 +62,9 @@ pub enum RuntimeError {
     /// A file of the domain is another user's or could not be made private.
     #[error(transparent)]
     Access(#[from] crate::domain::AccessError),
+    /// The domain cannot be used as it is named.
+    #[error(transparent)]
+    Domain(#[from] crate::domain::DomainError),
     /// The iceoryx2 node could not be created.
     #[error(
         "cannot create the iceoryx2 node {service:?} in domain {domain:?}: {detail}; check that \
@@ -168,6 +171,7 @@ pub fn create_node(service: &str, domain: &Domain) -> Result<CellNode, RuntimeEr
         detail,
     };
     let name = NodeName::new(service).map_err(|e| error(format!("{e:?}")))?;
+    domain.check_paths()?;
     domain.check_owner()?;
     let node = NodeBuilder::new()
         .name(&name)
