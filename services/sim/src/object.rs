@@ -284,15 +284,6 @@ impl Object {
         Ok(Self { name, coat_m, faces, vertices, hull, mesh })
     }
 
-    /// The lower and upper corners of the bounding box, O.
-    pub fn bounds(&self) -> (Vector3<f64>, Vector3<f64>) {
-        self.vertices
-            .iter()
-            .fold((Vector3::repeat(f64::MAX), Vector3::repeat(f64::MIN)), |(lo, hi), v| {
-                (lo.inf(&v.coords), hi.sup(&v.coords))
-            })
-    }
-
     /// The sandable faces, with their indices.
     pub fn sandable_faces(&self) -> impl Iterator<Item = (usize, &Face)> {
         self.faces.iter().enumerate().filter(|(_, f)| f.sandable)
