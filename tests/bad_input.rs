@@ -14,12 +14,12 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
 use common::cell::{CellDir, cell_command, faces_done, wait_for};
-use common::spawn;
+use common::{TempFolder, spawn};
 use sandcell_ipc::msg::{
     CloudFrame, CloudHeader, CloudPurpose, MAX_CLOUD_POINTS, ModelerOp, Point, ReplyCode,
 };
@@ -27,24 +27,6 @@ use sandcell_ipc::runtime::create_node;
 use sandcell_ipc::services::{MODELER_COMMAND, SCANNER_CLOUD};
 use sandcell_ipc::testing::TestDomain;
 use sandcell_pointcloud::{Cloud, pcd, ply};
-
-/// A temporary folder of the test, removed when dropped.
-struct Folder(PathBuf);
-
-impl Folder {
-    fn new(tag: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("sandcell-bad-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        Self(dir)
-    }
-}
-
-impl Drop for Folder {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 /// `sandcell ARGS…` in `domain` (if any): (success, stderr); asserts it did not panic.
 fn run(domain: Option<&TestDomain>, args: &[&str], paths: &[&Path]) -> (bool, String) {
@@ -75,7 +57,7 @@ fn manifest(file: &str) -> String {
 
 #[test]
 fn corrupted_ply_views_and_a_view_above_capacity_are_refused_naming_the_file() {
-    let dir = Folder::new("ply");
+    let dir = TempFolder::new("bad-ply");
     // A binary PLY cut in the middle of its vertices, and one whose header lies.
     ply::write_ply(&dir.0.join("cut.ply"), &small_cloud(5000), true).unwrap();
     let bytes = std::fs::read(dir.0.join("cut.ply")).unwrap();
@@ -181,7 +163,7 @@ fn a_running_modeler_refuses_empty_and_non_finite_views_and_then_builds_from_goo
 
 #[test]
 fn a_non_convex_or_unbounded_object_file_is_refused_naming_it() {
-    let dir = Folder::new("obj");
+    let dir = TempFolder::new("bad-obj");
     // A cube's eight corners and a ninth vertex pressed 10 mm into its top: not convex.
     let mut mesh = Cloud::default();
     for corner in 0..8 {

@@ -6,11 +6,11 @@
 mod common;
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 use std::time::Duration;
 
-use common::{spawn, stop};
+use common::{TempFolder, spawn, stop};
 use sandcell_ipc::testing::TestDomain;
 
 fn cellscope(domain: &TestDomain, args: &[&str]) -> Output {
@@ -40,23 +40,6 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     ONE_AT_A_TIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
-}
-
-struct Dir(PathBuf);
-
-impl Dir {
-    fn new(domain: &TestDomain) -> Self {
-        let dir = std::env::temp_dir().join(format!("sandcell-{}-scope", domain.name()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        Self(dir)
-    }
-}
-
-impl Drop for Dir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
 }
 
 #[test]
@@ -99,7 +82,7 @@ fn hz_measures_the_realtime_joint_state_and_nodes_shows_a_killed_service_dead() 
 fn echo_decodes_every_message_type_of_a_running_batch_and_services_lists_their_ports() {
     let _alone = one_at_a_time();
     let domain = TestDomain::new("scopeecho");
-    let dir = Dir::new(&domain);
+    let dir = TempFolder::new(&format!("{}-scope", domain.name()));
     let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
     let config = std::fs::read_to_string(repo.join("cells/quick.toml"))
         .unwrap()
@@ -179,7 +162,7 @@ fn raw_messages(file: &Path) -> BTreeMap<String, Vec<(u32, Vec<u8>)>> {
 fn a_recording_replays_every_sample_byte_for_byte_and_plots_and_a_corrupt_file_is_named() {
     let _alone = one_at_a_time();
     let source = TestDomain::new("scoperec");
-    let dir = Dir::new(&source);
+    let dir = TempFolder::new(&format!("{}-scope", source.name()));
     let original = dir.0.join("run.mcap");
     let mut sim = spawn(&source, "sim", &["service", "sim", "--clock", "realtime"]);
     let hold = spawn(&source, "hold", &["probe", "hold", "--ticks", "4000"]);

@@ -3,24 +3,14 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
+use common::TempFolder;
 use sandcell_pointcloud::{Cloud, pcd, ply};
 
-struct Folder(PathBuf);
-
-impl Drop for Folder {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn folder(tag: &str) -> Folder {
-    let dir = std::env::temp_dir().join(format!("sandcell-views-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    Folder(dir)
+fn folder(tag: &str) -> TempFolder {
+    TempFolder::new(&format!("views-{tag}"))
 }
 
 fn run_model(dir: &Path) -> (bool, String, String) {

@@ -3,11 +3,11 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{spawn, stop};
+use common::{TempFolder, spawn, stop};
 use sandcell_ipc::msg::{
     CloudHeader, CloudPurpose, Point, ReplyCode, ScannerOp, ScannerReply, ScannerRequest,
     ServiceState,
@@ -18,18 +18,8 @@ use sandcell_ipc::services::{HEARTBEAT, SCANNER_CLOUD, SCANNER_COMMAND};
 use sandcell_ipc::testing::TestDomain;
 use sandcell_pointcloud::{Cloud, pcd};
 
-struct Folder(PathBuf);
-
-impl Drop for Folder {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn folder(domain: &TestDomain) -> Folder {
-    let dir = std::env::temp_dir().join(format!("sandcell-{}-scans", domain.name()));
-    let _ = std::fs::remove_dir_all(&dir);
-    Folder(dir)
+fn folder(domain: &TestDomain) -> TempFolder {
+    TempFolder::new(&format!("{}-scans", domain.name()))
 }
 
 fn requests() -> Vec<ScannerRequest> {

@@ -238,14 +238,14 @@ impl Domain {
         Ok(())
     }
 
-    /// Takes group and other permissions off every file of the domain that has them, after
-    /// [`Domain::check_owner`]. iceoryx2 creates its per-domain global management segment (a
+    /// Takes group and other permissions off every file of the domain that has them (call
+    /// [`Domain::check_owner`] first: a file of another user cannot be changed and fails with
+    /// [`AccessError::Chmod`]). iceoryx2 creates its per-domain global management segment (a
     /// node counter in `/dev/shm`) readable and writable by every user; every other file it
     /// creates is already private. A file still being created (owner write only) is left to
     /// iceoryx2.
     pub fn make_private(&self) -> Result<(), AccessError> {
         use std::os::unix::fs::{MetadataExt, PermissionsExt};
-        self.check_owner()?;
         for path in self.resources() {
             let Ok(meta) = std::fs::symlink_metadata(&path) else { continue };
             let mode = meta.mode() & 0o7777;

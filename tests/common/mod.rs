@@ -133,6 +133,25 @@ impl Drop for Proc {
     }
 }
 
+/// A fresh folder `sandcell-NAME-PID` in the temporary directory, removed when dropped.
+pub struct TempFolder(pub std::path::PathBuf);
+
+impl TempFolder {
+    /// Creates it empty (removing what an earlier run of the same name left).
+    pub fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("sandcell-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Self(dir)
+    }
+}
+
+impl Drop for TempFolder {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
 /// Asks the modeler for `op` on scan set `scan_set_id` of `view_count` views (the request id
 /// made from both), waiting up to 120 s for the reply.
 pub fn modeler_call(
