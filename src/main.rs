@@ -28,6 +28,9 @@ enum Command {
         /// (`sandcell cell swap`), then `sandcell cell resume`.
         #[arg(long)]
         paused: bool,
+        /// Report every step as one JSON object per line (for scripts and CI) instead of text.
+        #[arg(long)]
+        json: bool,
     },
     /// Cell configs.
     #[command(subcommand)]
@@ -171,7 +174,7 @@ fn main() {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Run { config, realtime, new_batch, paused } => {
+        Command::Run { config, realtime, new_batch, paused, json } => {
             let exe = std::env::current_exe()
                 .map_err(|e| anyhow::anyhow!("cannot find the sandcell executable: {e}"))?;
             sandcell_supervisor::run(&sandcell_supervisor::RunOptions {
@@ -179,6 +182,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 realtime,
                 new_batch,
                 paused,
+                json,
                 exe,
             })
         }

@@ -48,6 +48,17 @@ pub enum Record {
         /// The faces still to sand, in the planned order.
         order: Vec<u32>,
     },
+    /// A face of an object the cell cannot present to the belt: it is not sanded.
+    Unreachable {
+        /// The object.
+        object: u32,
+        /// The face.
+        face: u32,
+        /// Where it points, e.g. `overhang, 0° / 15° down`.
+        direction: String,
+        /// Why the planner cannot reach it, e.g. `θ1 would need −0.26 rad, limit −0.17`.
+        reason: String,
+    },
     /// A face was sanded once.
     Sanded {
         /// The object.
@@ -151,6 +162,17 @@ impl Progress {
             .iter()
             .filter_map(|r| match r {
                 Record::FaceDone { object: o, face, .. } if *o == object => Some(*face),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Faces of `object` journalled as not reachable in this cell.
+    pub fn faces_unreachable(&self, object: u32) -> BTreeSet<u32> {
+        self.records
+            .iter()
+            .filter_map(|r| match r {
+                Record::Unreachable { object: o, face, .. } if *o == object => Some(*face),
                 _ => None,
             })
             .collect()
@@ -276,7 +298,7 @@ impl Journal {
 }
 
 /// One object's line of the batch report.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct ObjectReport {
     /// The object.
     pub object: u32,
@@ -286,6 +308,8 @@ pub struct ObjectReport {
     pub rework: u32,
     /// Sanding attempts judged by the inspection.
     pub attempts: u32,
+    /// Faces the cell cannot reach, each as `face 4 (overhang, 0° / 15° down): why`.
+    pub unreachable: Vec<String>,
     /// Mean contact force over all contact phases, N.
     pub force_mean_n: f64,
     /// Spread of the contact force (pooled standard deviation), N.
@@ -325,6 +349,13 @@ pub fn report(records: &[Record]) -> Vec<ObjectReport> {
                     o.rework += 1;
                 }
             }
+            Record::Unreachable { object, face, direction, reason } => {
+                objects
+                    .entry(*object)
+                    .or_insert_with(|| ObjectReport { object: *object, ..Default::default() })
+                    .unreachable
+                    .push(format!("face {face} ({direction}): {reason}"));
+            }
             Record::ObjectDone { object, cell_s, wall_s } => {
                 let o = objects
                     .entry(*object)
@@ -356,20 +387,29 @@ pub fn report(records: &[Record]) -> Vec<ObjectReport> {
 /// The report as a table.
 pub fn format_report(lines: &[ObjectReport]) -> String {
     let mut out = String::from(
-        "object  faces passed  rework  attempts  contact force (N)   cell time   wall time\n",
+        "object  faces passed  rework  not reachable  attempts  contact force (N)   cell time   \
+         wall time\n",
     );
     for o in lines {
         out.push_str(&format!(
-            "{:>6}  {:>12}  {:>6}  {:>8}  {:>8.2} ± {:<6.2}  {:>8.1} s  {:>8.1} s{}\n",
+            "{:>6}  {:>12}  {:>6}  {:>13}  {:>8}  {:>8.2} ± {:<6.2}  {:>8.1} s  {:>8.1} s{}\n",
             o.object + 1,
             o.passed,
             o.rework,
+            o.unreachable.len(),
             o.attempts,
             o.force_mean_n,
             o.force_std_n,
             o.cell_s,
             o.wall_s,
             if o.done { "" } else { "  (not done)" }
+        ));
+    }
+    for o in lines.iter().filter(|o| !o.unreachable.is_empty()) {
+        out.push_str(&format!(
+            "object {}: not reachable in this cell: {}\n",
+            o.object + 1,
+            o.unreachable.join("; ")
         ));
     }
     out

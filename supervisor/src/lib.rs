@@ -1,9 +1,10 @@
 //! The supervisor: what a user starts on the cell PC (`sandcell run`).
 //!
-//! It reads the cell config ([`config`]), starts the process set and keeps it running
+//! [`run`] reads the cell config ([`config`]), starts the process set and keeps it running
 //! ([`process`]), drives the job through its state machine ([`machine`]) by requests to the
 //! services ([`cell`]), records every step in the journal ([`journal`]) so that a restarted
-//! supervisor resumes the batch, and publishes the cell state for the introspection tool.
+//! supervisor resumes the batch, publishes the cell state for the introspection tool, and
+//! tells the user what happens ([`report`]).
 
 pub mod cell;
 pub mod config;
@@ -11,6 +12,8 @@ pub mod control;
 pub mod journal;
 pub mod machine;
 pub mod process;
+pub mod report;
+pub mod run;
 
-pub use cell::{RunOptions, run};
 pub use config::CellConfig;
+pub use run::{RunOptions, run};

@@ -1,0 +1,434 @@
+//! The job driver: the state machine's steps carried out by requests to the services, with
+//! failure detection and recovery, the journal, the cell state and the operator's commands.
+//!
+//! One concern a file, all on one [`Cell`]:
+//! - this file: the batch loop, the state machine's events, what an interruption leads to;
+//! - [`steps`]: what the cell does in each state (home, scan, model, plan, per face the
+//!   transition, sanding, inspection, object done, recovery from a safe stop);
+//! - [`calls`]: how it asks the services: requests sent once a service is ready, replies
+//!   waited for in short slices, and between the slices the watch on every service (a death,
+//!   a hang or a restart loses the request, and the job recovers as
+//!   [`crate::machine::recovery`] says);
+//! - [`operator`]: what an operator sees and may do: the cell state, the commands, the
+//!   device swap.
+//!
+//! What the user reads is not made here: the job emits [`report::Event`]s to the reporter.
+
+mod calls;
+mod operator;
+mod steps;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use sandcell_ipc::msg::{
+    CellState, ControllerReply, ControllerRequest, DeviceReply, DeviceRequest, InspectorReply,
+    InspectorRequest, JobState as State, JointState, ModelerReply, ModelerRequest, ObjectModel,
+    PlannerReply, PlannerRequest, ScannerReply, ScannerRequest, SupervisorReply, SupervisorRequest,
+    WrenchSample,
+};
+use sandcell_ipc::port::{CellNode, Client, Receiver, Sender, Server};
+use sandcell_ipc::services::{
+    CELL_STATE, CONTROLLER_COMMAND, INSPECTOR_COMMAND, JOINT_STATE, MODELER_COMMAND, OBJECT_MODEL,
+    PLANNER_COMMAND, ROBOT_COMMAND, SCANNER_COMMAND, SENSOR_COMMAND, SUPERVISOR_COMMAND, WRENCH,
+};
+
+pub use operator::swap_allowed;
+
+use crate::config::CellConfig;
+use crate::journal::{Journal, Record};
+use crate::machine::{Event, Job, Recovery, Role, in_contact, recovery, robot_moves};
+use crate::process::ProcessManager;
+use crate::report::{self, FaceRef, Reporter};
+
+/// Safe stops in a row (on a face: before its inspection) before the cell faults.
+const MAX_SAFE_STOPS_IN_A_ROW: u32 = 3;
+/// How often the cell state is published while nothing changes.
+const STATE_PERIOD: Duration = Duration::from_millis(500);
+/// Slice of every wait.
+const SLICE: Duration = Duration::from_millis(20);
+
+/// Why a step did not finish.
+#[derive(Debug)]
+enum Interrupt {
+    /// A service died, hung or restarted while the step needed it.
+    Lost { service: String, role: Role, why: String },
+    /// A service's restart budget is used up, or something else the job cannot recover from.
+    Fatal(String),
+    /// The robot was stopped by the controller's safety checks.
+    SafeStopped(String),
+    /// A service refused or failed the request; the message says why.
+    Refused { service: String, status: String },
+    /// The operator aborted the batch.
+    Aborted,
+    /// SIGTERM/SIGINT: stop, keep the journal for a resume.
+    Shutdown,
+}
+
+type StepResult<T> = Result<T, Interrupt>;
+
+/// Per-object working data.
+#[derive(Debug, Default)]
+struct ObjectWork {
+    scan_set_id: u64,
+    model_id: u64,
+    /// Faces to sand, in the planned order.
+    order: Vec<u32>,
+    /// Segment ids of the current face: transition, approach, sand, retract.
+    segments: Vec<u64>,
+    /// The cloud scanned before sanding, per face.
+    before: BTreeMap<u32, u64>,
+    /// Generation of the planner the plan is held by.
+    planner_generation: u64,
+    started_wall: Option<Instant>,
+    cell_s: f64,
+    /// Safe stops in a row (see [`MAX_SAFE_STOPS_IN_A_ROW`]).
+    safe_stops: u32,
+    /// The object's model, for naming its faces.
+    model: Option<Box<ObjectModel>>,
+}
+
+/// The cell as the job drives it: the process set, the service ports, the journal and the
+/// reporter.
+pub(crate) struct Cell {
+    config: CellConfig,
+    config_path: PathBuf,
+    manager: ProcessManager,
+    journal: Journal,
+    batch_records: Vec<Record>,
+    job: Job,
+    shutdown: Arc<AtomicBool>,
+    roles: BTreeMap<&'static str, String>,
+    scanner: Rc<Client<ScannerRequest, ScannerReply>>,
+    modeler: Rc<Client<ModelerRequest, ModelerReply>>,
+    planner: Rc<Client<PlannerRequest, PlannerReply>>,
+    controller: Rc<Client<ControllerRequest, ControllerReply>>,
+    inspector: Rc<Client<InspectorRequest, InspectorReply>>,
+    robot: Rc<Client<DeviceRequest, DeviceReply>>,
+    sensor: Rc<Client<DeviceRequest, DeviceReply>>,
+    commands: Server<SupervisorRequest, SupervisorReply>,
+    states: Sender<CellState>,
+    joints: Receiver<JointState>,
+    wrenches: Receiver<WrenchSample>,
+    models: Receiver<ObjectModel>,
+    last_joint: Option<JointState>,
+    last_cell_ns: Option<u64>,
+    next_request: u64,
+    work: ObjectWork,
+    /// Per service: the generation seen at the last look, and the one whose failure the job
+    /// has acted on.
+    seen_generation: BTreeMap<String, u64>,
+    handled_failure: BTreeMap<String, u64>,
+    last_published: Option<(Instant, CellState)>,
+    pause_pending: bool,
+    abort_pending: bool,
+    /// Generation of the sensor's service when it was last biased.
+    biased_generation: u64,
+    reporter: Reporter,
+}
+
+fn now_unix_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+impl Cell {
+    pub(crate) fn new(
+        config: &CellConfig,
+        config_path: &Path,
+        node: &CellNode,
+        manager: ProcessManager,
+        journal: Journal,
+        shutdown: Arc<AtomicBool>,
+        reporter: Reporter,
+    ) -> anyhow::Result<Self> {
+        let mut roles = BTreeMap::new();
+        for role in crate::config::BUILTINS.iter().copied() {
+            if let Some(name) = config.service_with_role(role) {
+                roles.insert(role, name.to_owned());
+            }
+        }
+        let views = sandcell_cell::SCAN_TURNS as u32 + 1;
+        Ok(Self {
+            job: Job::new(config.batch.objects, views, config.quality.max_attempts),
+            config: config.clone(),
+            config_path: config_path.to_owned(),
+            manager,
+            journal,
+            batch_records: Vec::new(),
+            shutdown,
+            roles,
+            scanner: Rc::new(SCANNER_COMMAND.client(node)?),
+            modeler: Rc::new(MODELER_COMMAND.client(node)?),
+            planner: Rc::new(PLANNER_COMMAND.client(node)?),
+            controller: Rc::new(CONTROLLER_COMMAND.client(node)?),
+            inspector: Rc::new(INSPECTOR_COMMAND.client(node)?),
+            robot: Rc::new(ROBOT_COMMAND.client(node)?),
+            sensor: Rc::new(SENSOR_COMMAND.client(node)?),
+            commands: SUPERVISOR_COMMAND.server(node)?,
+            states: CELL_STATE.sender(node)?,
+            joints: JOINT_STATE.receiver(node, 4)?,
+            wrenches: WRENCH.receiver(node, 4)?,
+            models: OBJECT_MODEL.receiver(node, 2)?,
+            last_joint: None,
+            last_cell_ns: None,
+            next_request: 1,
+            work: ObjectWork::default(),
+            seen_generation: BTreeMap::new(),
+            handled_failure: BTreeMap::new(),
+            last_published: None,
+            pause_pending: false,
+            abort_pending: false,
+            biased_generation: 0,
+            reporter,
+        })
+    }
+
+    /// Pauses before the first step (commissioning: check or swap devices, then resume).
+    pub(crate) fn pause_before_first_step(&mut self) {
+        self.pause_pending = true;
+    }
+
+    /// Hands `event` to the reporter.
+    fn emit(&mut self, event: report::Event) {
+        self.reporter.emit(event);
+    }
+
+    /// `face` as the user sees it, named by the current model.
+    fn face_ref(&self, face: u32) -> FaceRef {
+        let direction = self
+            .work
+            .model
+            .as_ref()
+            .and_then(|m| m.face(face))
+            .map_or_else(|| "?".to_owned(), |f| f.direction().to_string());
+        FaceRef { id: face, direction }
+    }
+
+    /// The service that plays `role` for the job (a device's service by its backend).
+    fn service_of(&self, role: Role) -> String {
+        let key = match role {
+            Role::Robot => self.config.devices.robot.backend.driver(),
+            Role::Sensor => self.config.devices.sensor.backend.driver(),
+            Role::Scanner => self.config.devices.scanner.backend.driver(),
+            Role::Modeler => "modeler",
+            Role::Planner => "planner",
+            Role::Controller => "controller",
+            Role::Inspector => "inspector",
+        };
+        self.roles.get(key).cloned().unwrap_or_else(|| key.to_owned())
+    }
+
+    /// The roles a service plays (the simulator plays the three devices it serves).
+    fn roles_of(&self, service: &str) -> Vec<Role> {
+        Role::ALL.into_iter().filter(|r| self.service_of(*r) == service).collect()
+    }
+
+    fn record(&mut self, record: Record) -> StepResult<()> {
+        self.journal.append(&record).map_err(|e| Interrupt::Fatal(e.to_string()))?;
+        self.batch_records.push(record);
+        Ok(())
+    }
+
+    fn request_id(&mut self) -> u64 {
+        self.next_request += 1;
+        self.next_request
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // The batch
+
+    pub(crate) fn run_batch(&mut self, resumed: Option<Vec<Record>>) -> anyhow::Result<State> {
+        let objects = self.config.batch.objects;
+        let views = sandcell_cell::SCAN_TURNS as u32 + 1;
+        match resumed {
+            Some(records) => {
+                let progress = crate::journal::Progress { records: records.clone() };
+                let object = progress.next_object(objects);
+                self.batch_records = records;
+                self.job =
+                    Job::resumed_at(objects, views, self.config.quality.max_attempts, object);
+                self.record(Record::Resumed { object, unix_s: now_unix_s() })
+                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                self.emit(report::Event::BatchResumed { object });
+            }
+            None => {
+                let config = self.config_path.display().to_string();
+                self.record(Record::BatchStarted { objects, config, unix_s: now_unix_s() })
+                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            }
+        }
+        if let Err(interrupt) = self.wait_all_ready() {
+            return self.end_on(interrupt);
+        }
+        if self.job.cursor().object >= objects {
+            self.finish("done", "")?;
+            return Ok(State::BatchDone);
+        }
+        self.apply(Event::Start)?;
+        loop {
+            let state = self.job.state();
+            if self.job.is_finished() {
+                return Ok(state);
+            }
+            if self.abort_pending {
+                self.abort_pending = false;
+                self.hold_robot();
+                self.apply(Event::Abort)?;
+                self.finish("aborted", "the operator aborted the batch")?;
+                continue;
+            }
+            if self.pause_pending && crate::machine::is_working(state) {
+                self.pause_pending = false;
+                self.apply(Event::Pause)?;
+                self.emit(report::Event::Paused { before: state.name().to_owned() });
+                continue;
+            }
+            let result = match state {
+                State::Paused => self.pause_slice().map(|()| None),
+                State::SafeStop => self.recover().map(|()| Some(Event::Recovered)),
+                _ => self.step(state).map(Some),
+            };
+            match result {
+                Ok(Some(event)) => {
+                    // A step done ends a run of safe stops; on a face, only its inspection
+                    // does (a face that stops every time it is sanded must not loop forever).
+                    let on_face = matches!(
+                        state,
+                        State::Transition | State::Approach | State::Sanding | State::Retract
+                    );
+                    if event != Event::Recovered && !on_face {
+                        self.work.safe_stops = 0;
+                    }
+                    self.apply(event)?;
+                }
+                Ok(None) => {}
+                Err(interrupt) => {
+                    if let Some(end) = self.handle(interrupt)? {
+                        return Ok(end);
+                    }
+                }
+            }
+        }
+    }
+
+    fn apply(&mut self, event: Event) -> anyhow::Result<State> {
+        let from = self.job.state();
+        let to = self.job.apply(event).map_err(|e| anyhow::anyhow!("job state machine: {e}"))?;
+        if from != to {
+            tracing::info!(from = from.name(), to = to.name(), "job");
+        }
+        self.publish_state(true);
+        Ok(to)
+    }
+
+    /// Acts on an interrupted step; `Some(state)` ends the batch.
+    fn handle(&mut self, interrupt: Interrupt) -> anyhow::Result<Option<State>> {
+        let state = self.job.state();
+        match interrupt {
+            Interrupt::Lost { service, role, why } => {
+                let recovery = recovery(state, role);
+                let what = format!("{why}; recovery: {recovery:?}");
+                self.emit(report::Event::ServiceLost {
+                    state: state.name().to_owned(),
+                    service: service.clone(),
+                    what: what.clone(),
+                });
+                self.incident(&service, &what)?;
+                match recovery {
+                    Recovery::Continue | Recovery::Retry => {}
+                    Recovery::RedoFrom(then) => {
+                        self.apply(Event::SafeStop { reason: what, then })?;
+                        self.job.rewind_to(then);
+                    }
+                    Recovery::SafeStopThen(then) => {
+                        self.brake_robot();
+                        self.apply(Event::SafeStop { reason: what, then })?;
+                    }
+                }
+                Ok(None)
+            }
+            Interrupt::SafeStopped(why) => {
+                self.work.safe_stops += 1;
+                self.incident(&self.service_of(Role::Controller), &why)?;
+                if self.work.safe_stops > MAX_SAFE_STOPS_IN_A_ROW {
+                    let reason =
+                        format!("{} safe stops on one face, the last: {why}", self.work.safe_stops);
+                    return self.fault(&reason).map(Some);
+                }
+                self.emit(report::Event::SafeStop {
+                    state: state.name().to_owned(),
+                    why: why.clone(),
+                });
+                let then = if robot_moves(state) && !in_contact(state) && state != State::Transition
+                {
+                    state
+                } else {
+                    State::Transition
+                };
+                self.apply(Event::SafeStop { reason: why, then })?;
+                Ok(None)
+            }
+            Interrupt::Refused { service, status } => {
+                let reason = format!("{service} refused in state {}: {status}", state.name());
+                self.fault(&reason).map(Some)
+            }
+            Interrupt::Fatal(reason) => self.fault(&reason).map(Some),
+            Interrupt::Aborted => {
+                self.abort_pending = true;
+                Ok(None)
+            }
+            Interrupt::Shutdown => {
+                self.hold_robot();
+                self.emit(report::Event::Stopping);
+                Ok(Some(state))
+            }
+        }
+    }
+
+    fn end_on(&mut self, interrupt: Interrupt) -> anyhow::Result<State> {
+        match self.handle(interrupt)? {
+            Some(state) => Ok(state),
+            None => self.fault("the cell did not come up"),
+        }
+    }
+
+    fn fault(&mut self, reason: &str) -> anyhow::Result<State> {
+        self.emit(report::Event::Fault { reason: reason.to_owned() });
+        self.hold_robot();
+        self.apply(Event::Fault(reason.to_owned()))?;
+        self.finish("fault", reason)?;
+        Ok(State::Fault)
+    }
+
+    fn incident(&mut self, service: &str, what: &str) -> anyhow::Result<()> {
+        self.record_incident(service, what).map_err(|e| anyhow::anyhow!("{e:?}"))
+    }
+
+    fn record_incident(&mut self, service: &str, what: &str) -> StepResult<()> {
+        self.record(Record::Incident {
+            state: self.job.state().name().to_owned(),
+            service: service.to_owned(),
+            what: what.to_owned(),
+        })
+    }
+
+    fn finish(&mut self, how: &str, reason: &str) -> anyhow::Result<()> {
+        self.record(Record::BatchEnded { how: how.to_owned(), reason: reason.to_owned() })
+            .map_err(|e| anyhow::anyhow!("{e:?}"))
+    }
+
+    /// Stops the process set; the batch's records and the reporter, for the report.
+    pub(crate) fn shut_down(self) -> (Vec<Record>, Reporter) {
+        self.manager.shutdown();
+        (self.batch_records, self.reporter)
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Steps
+}
