@@ -5,10 +5,16 @@
 //! - [`msg`]: the message types (`#[repr(C)]`, zero-copy, heap-free, every field with its unit
 //!   and frame);
 //! - [`services`]: the catalogue of services, their names and QoS;
+//! - [`clock`]: `CLOCK_MONOTONIC`, the cell clock and the absolute-deadline ticker;
 //! - [`port`]: typed ports that open those services the one way they may be opened;
 //! - [`domain`]: isolation of one cell's (or one test's) resources from another's;
 //! - [`runtime`]: what every process shares: node, logging, shutdown, heartbeat, clock,
 //!   real-time scheduling.
+//!
+//! The modules form layers, each using only those below it: `msg`, `domain` and `clock` at the
+//! bottom; `services` (plain data about `msg` types); `port` (opens `services` entries, stamps
+//! with `clock`); `runtime` (a process's node and heartbeat, on top of `port`); `nodes` and
+//! `testing`, on `domain` (and in their tests on `runtime`). `tests/import_graph.rs` keeps it so.
 //!
 //! ## A publisher and a subscriber in two processes
 //!
@@ -35,6 +41,7 @@
 //! # }
 //! ```
 
+pub mod clock;
 pub mod domain;
 pub mod msg;
 pub mod nodes;

@@ -32,8 +32,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{ServiceName, ZeroCopySend, ipc};
 use iceoryx2::sample::Sample;
 
+use crate::clock::mono_now_ns;
 use crate::msg::Stamped;
-use crate::runtime::mono_now_ns;
 use crate::services::{PubSubQos, Rpc, RpcQos, SliceTopic, Topic};
 
 /// The node type of every process of the cell.
@@ -903,4 +903,38 @@ where
     pub fn listener(&self) -> &Listener<ipc::Service> {
         &self.request_listener
     }
+}
+
+/// Publishers and subscribers (clients and servers for request-response) of a catalogue
+/// service now: `Ok(None)` if it is not in the catalogue or no process has opened it.
+pub fn port_counts(node: &CellNode, name: &str) -> Result<Option<(usize, usize)>, OpenError> {
+    use crate::services::*;
+    macro_rules! dispatch {
+        ($($service:ident),+ $(,)?) => {
+            $(if name == $service.name { return $service.port_counts(node); })+
+        };
+    }
+    dispatch!(
+        JOINT_STATE,
+        JOINT_COMMAND,
+        WRENCH,
+        SENSOR_STATUS,
+        SCANNER_CLOUD,
+        OBJECT_MODEL,
+        MERGED_CLOUD,
+        TRAJECTORY,
+        CONTROLLER_STATUS,
+        INSPECTION,
+        CELL_STATE,
+        HEARTBEAT,
+        SCANNER_COMMAND,
+        MODELER_COMMAND,
+        PLANNER_COMMAND,
+        CONTROLLER_COMMAND,
+        INSPECTOR_COMMAND,
+        ROBOT_COMMAND,
+        SENSOR_COMMAND,
+        SUPERVISOR_COMMAND,
+    );
+    Ok(None)
 }

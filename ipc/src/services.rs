@@ -331,42 +331,6 @@ pub fn catalogue() -> Vec<ServiceInfo> {
     ]
 }
 
-/// Publishers and subscribers (clients and servers for request-response) of a catalogue
-/// service now: `Ok(None)` if it is not in the catalogue or no process has opened it.
-pub fn port_counts(
-    node: &crate::port::CellNode,
-    name: &str,
-) -> Result<Option<(usize, usize)>, crate::port::OpenError> {
-    macro_rules! dispatch {
-        ($($service:ident),+ $(,)?) => {
-            $(if name == $service.name { return $service.port_counts(node); })+
-        };
-    }
-    dispatch!(
-        JOINT_STATE,
-        JOINT_COMMAND,
-        WRENCH,
-        SENSOR_STATUS,
-        SCANNER_CLOUD,
-        OBJECT_MODEL,
-        MERGED_CLOUD,
-        TRAJECTORY,
-        CONTROLLER_STATUS,
-        INSPECTION,
-        CELL_STATE,
-        HEARTBEAT,
-        SCANNER_COMMAND,
-        MODELER_COMMAND,
-        PLANNER_COMMAND,
-        CONTROLLER_COMMAND,
-        INSPECTOR_COMMAND,
-        ROBOT_COMMAND,
-        SENSOR_COMMAND,
-        SUPERVISOR_COMMAND,
-    );
-    Ok(None)
-}
-
 /// The catalogue entry of a service name.
 pub fn lookup(name: &str) -> Option<ServiceInfo> {
     catalogue().into_iter().find(|info| info.name == name)

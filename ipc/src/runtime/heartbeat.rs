@@ -2,9 +2,9 @@
 
 use core::time::Duration;
 
+use crate::clock::mono_now_ns;
 use crate::msg::{Heartbeat, MessageText, ServiceState, ShortText};
 use crate::port::{CellNode, OpenError, SendError, Sender};
-use crate::runtime::mono_now_ns;
 use crate::services::HEARTBEAT;
 
 /// How often a heartbeat is sent.

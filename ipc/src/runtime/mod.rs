@@ -1,6 +1,7 @@
 //! The small runtime every process of the cell shares: node creation in the cell's domain,
-//! logging, clean shutdown on SIGTERM/SIGINT, heartbeats, the cell clock, and real-time
-//! scheduling for the 1 kHz processes.
+//! logging, clean shutdown on SIGTERM/SIGINT, heartbeats, the cell clock (from
+//! [`crate::clock`]), and real-time scheduling for the 1 kHz processes. It sits on top of the
+//! ports: the heartbeat is a catalogue service like any other.
 //!
 //! ```no_run
 //! use sandcell_ipc::runtime::{ClockMode, Runtime, RuntimeOptions};
@@ -17,7 +18,6 @@
 //! # }
 //! ```
 
-mod clock;
 mod heartbeat;
 mod logging;
 mod realtime;
@@ -27,11 +27,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use iceoryx2::prelude::{NodeBuilder, NodeName, SignalHandlingMode, ipc};
 
-pub use clock::{CellClock, ClockMode, Tick, Ticker, mono_now_ns};
 pub use heartbeat::{HEARTBEAT_PERIOD, HeartbeatSender};
 pub use logging::{LOG_ENV, init_logging, init_logging_to_file};
 pub use realtime::{RealtimeConfig, RealtimeStatus, enable_realtime, normal_scheduling};
 
+pub use crate::clock::{CellClock, ClockMode, Tick, Ticker, mono_now_ns};
 use crate::domain::Domain;
 use crate::msg::ServiceState;
 use crate::port::{CellNode, OpenError};

@@ -7,8 +7,9 @@ use std::time::Duration;
 
 use sandcell_ipc::Domain;
 use sandcell_ipc::nodes::Liveness;
+use sandcell_ipc::port::port_counts;
 use sandcell_ipc::runtime::create_node;
-use sandcell_ipc::services::{CELL_STATE, Pattern, catalogue, port_counts};
+use sandcell_ipc::services::{CELL_STATE, Pattern, catalogue};
 use serde_json::json;
 
 use crate::describe::Describe;

@@ -1,4 +1,7 @@
 //! Cell time and the absolute-deadline tick loop.
+//!
+//! Below the ports, which stamp every sample with [`mono_now_ns`]; the process runtime hands
+//! the same clock out ([`crate::runtime`] re-exports it).
 
 use core::cell::Cell;
 
