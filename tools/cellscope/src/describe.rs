@@ -1,11 +1,13 @@
 //! Every sandcell message as JSON (codes decoded to names), and as one line of text made from
-//! it. Clouds and trajectories are summarised: count, bounds, header.
+//! it. Clouds and trajectories are summarised: count, bounds, header; for a recording a cloud is
+//! also a whole `foxglove.PointCloud`, whose JSON Schema is here beside it.
 
+use base64::Engine as _;
 use sandcell_ipc::msg::{
     CellState, CloudFrame, CloudHeader, CloudPurpose, CommandMode, ControlPhase, ControllerStatus,
     Health, Heartbeat, InspectionResult, JobState, JointCommand, JointState, ObjectModel, Point,
     SegmentKind, SensorStatus, ServiceState, Stamp, TrajectoryHeader, Verdict, Waypoint,
-    WrenchSample, drive_flags, fail_reasons, safety_flags, sensor_flags,
+    WrenchSample, drive_flags, fail_reasons, safety_flags, sensor_flags, slice_bytes,
 };
 use serde_json::{Value, json};
 
@@ -201,7 +203,7 @@ fn bounds(points: impl Iterator<Item = [f64; 3]>) -> Value {
 
 impl DescribeSlice<Point> for CloudHeader {
     fn record_json(&self, points: &[Point]) -> Value {
-        crate::mcap_io::point_cloud(self, points)
+        point_cloud(self, points)
     }
 
     fn json(&self, points: &[Point]) -> Value {
@@ -245,6 +247,57 @@ impl DescribeSlice<Waypoint> for TrajectoryHeader {
             "q_bounds": joint_bounds(|w| w.q), "qd_bounds": joint_bounds(|w| w.qd),
         })
     }
+}
+
+/// Foxglove's `foxglove.PointCloud` as a JSON Schema.
+pub fn point_cloud_schema() -> Value {
+    let vector = |names: &[&str]| {
+        let props: serde_json::Map<String, Value> =
+            names.iter().map(|n| ((*n).to_owned(), json!({ "type": "number" }))).collect();
+        json!({ "type": "object", "properties": props })
+    };
+    json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "foxglove.PointCloud",
+        "type": "object",
+        "properties": {
+            "timestamp": { "type": "object", "properties": {
+                "sec": { "type": "integer" }, "nsec": { "type": "integer" } } },
+            "frame_id": { "type": "string" },
+            "pose": { "type": "object", "properties": {
+                "position": vector(&["x", "y", "z"]),
+                "orientation": vector(&["x", "y", "z", "w"]) } },
+            "point_stride": { "type": "integer" },
+            "fields": { "type": "array", "items": { "type": "object", "properties": {
+                "name": { "type": "string" }, "offset": { "type": "integer" },
+                "type": { "type": "integer" } } } },
+            "data": { "type": "string", "contentEncoding": "base64" }
+        }
+    })
+}
+
+/// A cloud as a `foxglove.PointCloud` JSON message.
+pub fn point_cloud(header: &CloudHeader, points: &[Point]) -> Value {
+    const FLOAT32: u32 = 7;
+    let t = header.stamp.cell_time_ns;
+    let frame = match CloudFrame::from_code(header.frame) {
+        Some(CloudFrame::Object) => "object",
+        _ => "world",
+    };
+    let fields: Vec<Value> = ["x", "y", "z", "intensity"]
+        .iter()
+        .enumerate()
+        .map(|(i, name)| json!({ "name": name, "offset": 4 * i, "type": FLOAT32 }))
+        .collect();
+    json!({
+        "timestamp": { "sec": t / 1_000_000_000, "nsec": t % 1_000_000_000 },
+        "frame_id": frame,
+        "pose": { "position": { "x": 0.0, "y": 0.0, "z": 0.0 },
+                  "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 } },
+        "point_stride": 16,
+        "fields": fields,
+        "data": base64::engine::general_purpose::STANDARD.encode(slice_bytes(points)),
+    })
 }
 
 /// One line of text from a JSON value: `key=value` pairs, numbers to five significant digits,

@@ -16,15 +16,12 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::Context;
-use base64::Engine as _;
 use sandcell_ipc::Domain;
-use sandcell_ipc::msg::{
-    CloudFrame, CloudHeader, Point, Stamped, Wire, slice_bytes, slice_from_bytes,
-};
+use sandcell_ipc::msg::{Point, Stamped, Wire, slice_bytes, slice_from_bytes};
 use sandcell_ipc::runtime::{create_node, mono_now_ns};
 use serde_json::{Value, json};
 
-use crate::describe::{Describe, DescribeSlice};
+use crate::describe::{Describe, DescribeSlice, point_cloud_schema};
 use crate::topics::{Until, with_topic};
 
 /// The message encoding of the raw channels.
@@ -85,57 +82,6 @@ fn channels<W: std::io::Write + std::io::Seek>(
     }
     let raw = writer.add_channel(raw_schema, &format!("{service}/raw"), RAW_ENCODING, &metadata)?;
     Ok(Channels { json, raw })
-}
-
-/// Foxglove's `foxglove.PointCloud` as a JSON Schema.
-fn point_cloud_schema() -> Value {
-    let vector = |names: &[&str]| {
-        let props: serde_json::Map<String, Value> =
-            names.iter().map(|n| ((*n).to_owned(), json!({ "type": "number" }))).collect();
-        json!({ "type": "object", "properties": props })
-    };
-    json!({
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": "foxglove.PointCloud",
-        "type": "object",
-        "properties": {
-            "timestamp": { "type": "object", "properties": {
-                "sec": { "type": "integer" }, "nsec": { "type": "integer" } } },
-            "frame_id": { "type": "string" },
-            "pose": { "type": "object", "properties": {
-                "position": vector(&["x", "y", "z"]),
-                "orientation": vector(&["x", "y", "z", "w"]) } },
-            "point_stride": { "type": "integer" },
-            "fields": { "type": "array", "items": { "type": "object", "properties": {
-                "name": { "type": "string" }, "offset": { "type": "integer" },
-                "type": { "type": "integer" } } } },
-            "data": { "type": "string", "contentEncoding": "base64" }
-        }
-    })
-}
-
-/// A cloud as a `foxglove.PointCloud` JSON message.
-pub fn point_cloud(header: &CloudHeader, points: &[Point]) -> Value {
-    const FLOAT32: u32 = 7;
-    let t = header.stamp.cell_time_ns;
-    let frame = match CloudFrame::from_code(header.frame) {
-        Some(CloudFrame::Object) => "object",
-        _ => "world",
-    };
-    let fields: Vec<Value> = ["x", "y", "z", "intensity"]
-        .iter()
-        .enumerate()
-        .map(|(i, name)| json!({ "name": name, "offset": 4 * i, "type": FLOAT32 }))
-        .collect();
-    json!({
-        "timestamp": { "sec": t / 1_000_000_000, "nsec": t % 1_000_000_000 },
-        "frame_id": frame,
-        "pose": { "position": { "x": 0.0, "y": 0.0, "z": 0.0 },
-                  "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 } },
-        "point_stride": 16,
-        "fields": fields,
-        "data": base64::engine::general_purpose::STANDARD.encode(slice_bytes(points)),
-    })
 }
 
 /// `record -o FILE [SERVICES…]`.
