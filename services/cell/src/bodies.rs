@@ -60,6 +60,8 @@ pub struct CellBodies {
     pub obstacles: Vec<BoxBody>,
 }
 
+// `CellBodies::default()`, the bodies of the default belt and scanner, is in `geometry.rs`
+// beside those defaults.
 impl CellBodies {
     /// The defaults for a belt surface at `belt_x` and a scanner at `scanner`.
     pub fn standard(belt_x: f64, scanner: [f64; 3]) -> Self {
@@ -84,12 +86,6 @@ impl CellBodies {
         [&self.belt_housing, &self.scanner_housing, &self.floor_plate]
             .into_iter()
             .chain(&self.obstacles)
-    }
-}
-
-impl Default for CellBodies {
-    fn default() -> Self {
-        Self::standard(crate::Belt::default().x_m, crate::ScannerMount::default().position)
     }
 }
 
@@ -204,13 +200,5 @@ mod tests {
                 }
             }
         }
-    }
-
-    #[test]
-    fn the_belt_housing_starts_at_the_belt_surface() {
-        let bodies = CellBodies::default();
-        let (lo, _) = bodies.belt_housing.corners();
-        assert_eq!(lo[0], crate::CellGeometry::default().belt.x_m);
-        assert_eq!(bodies.all().count(), 3);
     }
 }

@@ -4,7 +4,11 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::bodies::CellBodies;
-use crate::kinematics::{JOINTS, Joints};
+
+/// Number of joints.
+pub const JOINTS: usize = 4;
+/// A joint vector `[x (m), y (m), θ1 (rad), θ2 (rad)]`.
+pub type Joints = [f64; JOINTS];
 
 /// Limits of the four joints `[x, y, θ1, θ2]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -112,6 +116,13 @@ pub struct CellGeometry {
     pub scanner: ScannerMount,
     /// The fixed bodies the object must not run into, in W.
     pub bodies: CellBodies,
+}
+
+/// The bodies of the default belt and scanner.
+impl Default for CellBodies {
+    fn default() -> Self {
+        Self::standard(Belt::default().x_m, ScannerMount::default().position)
+    }
 }
 
 impl Default for CellGeometry {
@@ -234,5 +245,18 @@ impl CellGeometry {
             );
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_belt_housing_starts_at_the_belt_surface() {
+        let bodies = CellBodies::default();
+        let (lo, _) = bodies.belt_housing.corners();
+        assert_eq!(lo[0], CellGeometry::default().belt.x_m);
+        assert_eq!(bodies.all().count(), 3);
     }
 }

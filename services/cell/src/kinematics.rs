@@ -2,12 +2,7 @@
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
-use crate::CellGeometry;
-
-/// Number of joints.
-pub const JOINTS: usize = 4;
-/// A joint vector `[x (m), y (m), θ1 (rad), θ2 (rad)]`.
-pub type Joints = [f64; JOINTS];
+use crate::geometry::{CellGeometry, Joints};
 
 /// The point where the θ1 and θ2 axes meet, in W: `(x + head_offset_x, y, z0)`.
 pub fn head_origin(geometry: &CellGeometry, q: &Joints) -> Vector3<f64> {
@@ -55,7 +50,7 @@ mod tests {
     #[test]
     fn a_scan_set_turns_in_even_steps_and_ends_with_a_tilted_view_within_the_limits() {
         let g = CellGeometry::default();
-        let views = g.scan_views(crate::SCAN_TURNS);
+        let views = g.scan_views(crate::geometry::SCAN_TURNS);
         assert_eq!(views.len(), 9);
         for pair in views[..8].windows(2) {
             assert!((pair[1][3] - pair[0][3] - core::f64::consts::FRAC_PI_4).abs() < 1e-12);

@@ -22,5 +22,7 @@ mod kinematics;
 pub mod polytope;
 
 pub use bodies::{BoxBody, CellBodies, gripper_boxes};
-pub use geometry::{Belt, CellGeometry, GeometryError, JointLimits, SCAN_TURNS, ScannerMount};
-pub use kinematics::{JOINTS, Joints, head_origin, world_from_object};
+pub use geometry::{
+    Belt, CellGeometry, GeometryError, JOINTS, JointLimits, Joints, SCAN_TURNS, ScannerMount,
+};
+pub use kinematics::{head_origin, world_from_object};
