@@ -8,7 +8,7 @@ use sandcell_ipc::msg::{CloudHeader, CloudPurpose, Point};
 use sandcell_ipc::services::SCANNER_CLOUD;
 use serde_json::json;
 
-use crate::{emit, start};
+use crate::common::{emit, start};
 
 /// Arguments of `probe cloud-send`.
 #[derive(Debug, Args)]

@@ -11,7 +11,7 @@ use sandcell_ipc::msg::{
 use sandcell_ipc::services::{JOINT_COMMAND, JOINT_STATE, ROBOT_COMMAND, WRENCH};
 use serde_json::json;
 
-use crate::{emit, start};
+use crate::common::{emit, start};
 
 /// Arguments of `probe hold`.
 #[derive(Debug, Args)]

@@ -19,7 +19,7 @@ use sandcell_ipc::runtime::{Ticker, mono_now_ns};
 use sandcell_ipc::services::{SCANNER_CLOUD, WRENCH};
 use serde::{Deserialize, Serialize};
 
-use crate::{emit, start};
+use crate::common::{emit, start};
 
 /// The transport measured.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]

@@ -6,6 +6,7 @@
 //! JSON object per line on stdout, so scripts and the tests read it; logs go to stderr.
 
 mod cloud;
+mod common;
 mod hold;
 mod latency;
 mod stream;
@@ -44,21 +45,4 @@ pub fn run(command: ProbeCommand) -> anyhow::Result<()> {
         ProbeCommand::LatencySource(args) => latency::source(args),
         ProbeCommand::LatencySink(args) => latency::sink(args),
     }
-}
-
-/// Prints one JSON line on stdout and flushes it (the reader may be waiting for it).
-fn emit(value: &serde_json::Value) -> anyhow::Result<()> {
-    use std::io::Write;
-    let mut out = std::io::stdout().lock();
-    writeln!(out, "{value}")?;
-    out.flush()?;
-    Ok(())
-}
-
-/// The process's runtime in the domain named by the environment.
-fn start(service: &str) -> anyhow::Result<sandcell_ipc::runtime::Runtime> {
-    let domain = sandcell_ipc::Domain::from_env_or(sandcell_ipc::domain::DEFAULT_DOMAIN)?;
-    Ok(sandcell_ipc::runtime::Runtime::start(sandcell_ipc::runtime::RuntimeOptions::new(
-        service, domain,
-    ))?)
 }

@@ -9,7 +9,7 @@ use sandcell_ipc::runtime::{Ticker, mono_now_ns};
 use sandcell_ipc::services::WRENCH;
 use serde_json::json;
 
-use crate::{emit, start};
+use crate::common::{emit, start};
 
 /// Arguments of `probe stream`.
 #[derive(Debug, Args)]
