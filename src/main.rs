@@ -123,7 +123,7 @@ fn cell_command(command: CellCommand) -> anyhow::Result<()> {
         }
         CellCommand::State(t) => {
             let state = control::cell_state(&cell_domain(&t)?, std::time::Duration::from_secs(3))?;
-            control::describe(&state)
+            state.describe()
         }
     };
     println!("{}", answer.trim_end());

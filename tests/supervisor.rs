@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use common::cell::{CellDir, alive, cell_command, faces_done, wait_for};
 use common::spawn;
-use sandcell_ipc::msg::JobState;
+use sandcell_ipc::msg::{Health, JobState};
 use sandcell_ipc::testing::TestDomain;
 use sandcell_supervisor::control;
 use sandcell_supervisor::journal::Record;
@@ -94,6 +94,58 @@ fn a_batch_survives_operator_commands_and_a_killed_supervisor_and_every_face_pas
         })
         .collect();
     assert!(sanded.iter().all(|f| (f + 25.0).abs() < 1.0), "{sanded:?}");
+}
+
+/// A line of the cell-state text without the heartbeat's age, which changes between two looks.
+fn without_heartbeat_age(line: &str) -> String {
+    match (line.find(" heartbeat "), line.find("  restarts ")) {
+        (Some(a), Some(b)) if a < b => format!("{}{}", &line[..a], &line[b..]),
+        _ => line.to_owned(),
+    }
+}
+
+#[test]
+fn sandcell_cell_state_and_cellscope_state_print_one_cell_state_text() {
+    let domain = TestDomain::new("cellstate");
+    let cell = CellDir::new("cellstate");
+    let config = cell.config();
+    let mut supervisor = spawn(&domain, "supervisor", &["run", "--config", &config, "--paused"]);
+    wait_for("paused with every service healthy", Duration::from_secs(120), || {
+        control::cell_state(domain.domain(), Duration::from_secs(2)).is_ok_and(|s| {
+            s.state() == Some(JobState::Paused)
+                && !s.services().is_empty()
+                && s.services().iter().all(|h| h.health() == Some(Health::Healthy))
+        })
+    });
+    let (ok, sandcell) = cell_command(&domain, &config, &["state"]);
+    assert!(ok, "{sandcell}");
+    let cellscope = Command::new(env!("CARGO_BIN_EXE_cellscope"))
+        .args(["state", "--once"])
+        .envs(domain.env())
+        .output()
+        .unwrap();
+    assert!(cellscope.status.success(), "{}", String::from_utf8_lossy(&cellscope.stderr));
+    let cellscope = String::from_utf8_lossy(&cellscope.stdout).into_owned();
+    let state = control::cell_state(domain.domain(), Duration::from_secs(2)).unwrap();
+    println!("{sandcell}");
+
+    // The same text from both tools, the one of `CellState::describe`.
+    let lines = |text: &str| text.trim_end().lines().map(without_heartbeat_age).collect::<Vec<_>>();
+    assert_eq!(lines(&sandcell), lines(&cellscope));
+    assert_eq!(lines(&sandcell), lines(&state.describe()));
+    let text = lines(&sandcell);
+    assert!(text[0].starts_with("paused: object 1/1, face - ("), "{sandcell}");
+    assert_eq!(text.len(), 1 + state.services().len(), "{sandcell}");
+    for (line, service) in text[1..].iter().zip(state.services()) {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        assert_eq!(words[..4], [service.name.as_str(), "healthy", "pid", &service.pid.to_string()]);
+        assert!(line.ends_with(&format!("restarts {}", service.restarts)), "{line}");
+    }
+    assert!(sandcell.contains(" ms  restarts "), "heartbeat ages: {sandcell}");
+
+    // SAFETY: plain syscall on the process this test started.
+    assert_eq!(unsafe { libc::kill(supervisor.pid() as libc::pid_t, libc::SIGTERM) }, 0);
+    supervisor.wait_exit(Duration::from_secs(60));
 }
 
 #[test]

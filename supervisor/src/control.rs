@@ -3,9 +3,7 @@
 use std::time::Duration;
 
 use sandcell_ipc::Domain;
-use sandcell_ipc::msg::{
-    CellState, Device, Health, JobState, ShortText, SupervisorOp, SupervisorRequest,
-};
+use sandcell_ipc::msg::{CellState, Device, JobState, ShortText, SupervisorOp, SupervisorRequest};
 use sandcell_ipc::runtime::create_node;
 use sandcell_ipc::services::{CELL_STATE, SUPERVISOR_COMMAND};
 
@@ -41,7 +39,8 @@ pub fn command(
     }
 }
 
-/// The newest cell state of `domain`, within `timeout`.
+/// The newest cell state of `domain`, within `timeout`; [`CellState::describe`] puts it in
+/// words.
 pub fn cell_state(domain: &Domain, timeout: Duration) -> anyhow::Result<CellState> {
     let node = create_node(&format!("cell-state-{}", std::process::id()), domain)?;
     let states = CELL_STATE.receiver(&node, 4)?;
@@ -58,40 +57,4 @@ pub fn cell_state(domain: &Domain, timeout: Duration) -> anyhow::Result<CellStat
         }
         states.wait(Duration::from_millis(100))?;
     }
-}
-
-/// A cell state in words, one line per service.
-pub fn describe(state: &CellState) -> String {
-    let job = state.state().map_or("unknown", |s| s.name());
-    let mut out = format!(
-        "{job}: object {}/{}, face {} ({}/{}), attempt {}, view {}/{}\n",
-        state.object_index + 1,
-        state.object_count,
-        state.face_id,
-        state.face_position + 1,
-        state.face_count,
-        state.attempt,
-        state.view_index + 1,
-        state.view_count
-    );
-    if !state.fault.as_str().is_empty() {
-        out.push_str(&format!("reason: {}\n", state.fault.as_str()));
-    }
-    for s in state.services() {
-        let health = Health::from_code(s.health).map_or("unknown", |h| h.name());
-        let age = if s.heartbeat_age_ms == u32::MAX {
-            "-".to_owned()
-        } else {
-            format!("{} ms", s.heartbeat_age_ms)
-        };
-        out.push_str(&format!(
-            "  {:<12} {:<9} pid {:<8} heartbeat {:<8} restarts {}\n",
-            s.name.as_str(),
-            health,
-            s.pid,
-            age,
-            s.restarts
-        ));
-    }
-    out
 }

@@ -127,6 +127,144 @@ impl CellState {
     pub fn services(&self) -> &[ServiceHealth] {
         &self.services[..(self.service_count as usize).min(MAX_SERVICES)]
     }
+
+    /// The job in one line: state, object, face (and its position in the order), attempt, view.
+    /// Positions are 1-based; no face (−1), or a position among none, shows as `-`; an unknown
+    /// state code as `unknown (code)`.
+    pub fn job_line(&self) -> String {
+        let face = if self.face_id < 0 { "-".to_owned() } else { self.face_id.to_string() };
+        let position = |index: u32, count: u32| {
+            if count == 0 { "-".to_owned() } else { (index + 1).to_string() }
+        };
+        format!(
+            "{}: object {}/{}, face {face} ({}/{}), attempt {}, view {}/{}",
+            named(self.state().map(JobState::name), self.state),
+            position(self.object_index, self.object_count),
+            self.object_count,
+            position(self.face_position, self.face_count),
+            self.face_count,
+            self.attempt,
+            position(self.view_index, self.view_count),
+            self.view_count,
+        )
+    }
+
+    /// The cell state for a person, as `sandcell cell state` and `cellscope state` print it: the
+    /// [job line](Self::job_line); the fault, if there is one, on a line of its own; then one
+    /// indented line per service with its name, health, pid (`-`: none), the age of its newest
+    /// heartbeat (`-`: none yet) and its restarts. No newline at the end.
+    ///
+    /// ```text
+    /// safe_stop: object 1/3, face 4 (2/13), attempt 1, view 9/9
+    /// fault: contact force 61.2 N above the limit of 60 N
+    ///   sim            healthy   pid 4242     heartbeat   12 ms  restarts 0
+    ///   controller     dead      pid -        heartbeat      -  restarts 1
+    /// ```
+    pub fn describe(&self) -> String {
+        let mut lines = vec![self.job_line()];
+        if !self.fault.as_str().is_empty() {
+            lines.push(format!("fault: {}", self.fault.as_str()));
+        }
+        for s in self.services() {
+            let pid = if s.pid == 0 { "-".to_owned() } else { s.pid.to_string() };
+            let age = if s.heartbeat_age_ms == u32::MAX {
+                "-".to_owned()
+            } else {
+                format!("{} ms", s.heartbeat_age_ms)
+            };
+            lines.push(format!(
+                "  {:<14} {:<9} pid {pid:<8} heartbeat {age:>7}  restarts {}",
+                s.name.as_str(),
+                named(s.health().map(Health::name), s.health),
+                s.restarts,
+            ));
+        }
+        lines.join("\n")
+    }
+}
+
+impl ServiceHealth {
+    /// The decoded [`Health`]; `None` for an unknown code.
+    pub fn health(&self) -> Option<Health> {
+        Health::from_code(self.health)
+    }
+}
+
+/// A code's name, or `unknown (code)`.
+fn named(name: Option<&'static str>, code: u32) -> String {
+    name.map_or_else(|| format!("unknown ({code})"), str::to_owned)
 }
 
 impl_stamped!(CellState);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn service(name: &str, health: Health, pid: u32, age_ms: u32, restarts: u32) -> ServiceHealth {
+        ServiceHealth {
+            name: ShortText::new(name),
+            heartbeat_age_ms: age_ms,
+            pid,
+            health: health.code(),
+            restarts,
+        }
+    }
+
+    #[test]
+    fn describe_gives_the_job_the_fault_and_every_service_in_words() {
+        let mut state = CellState {
+            state: JobState::SafeStop.code(),
+            view_index: 8,
+            view_count: 9,
+            object_index: 0,
+            object_count: 3,
+            face_id: 4,
+            face_position: 1,
+            face_count: 13,
+            attempt: 1,
+            service_count: 2,
+            fault: MessageText::new("contact force 61.2 N above the limit of 60 N"),
+            ..CellState::default()
+        };
+        state.services[0] = service("sim", Health::Healthy, 4242, 12, 0);
+        state.services[1] = service("controller", Health::Dead, 0, u32::MAX, 1);
+        // A line past `service_count` is not shown.
+        state.services[2] = service("stale", Health::Healthy, 1, 1, 0);
+        assert_eq!(
+            state.describe(),
+            "safe_stop: object 1/3, face 4 (2/13), attempt 1, view 9/9\n\
+             fault: contact force 61.2 N above the limit of 60 N\n  \
+             sim            healthy   pid 4242     heartbeat   12 ms  restarts 0\n  \
+             controller     dead      pid -        heartbeat       -  restarts 1"
+        );
+    }
+
+    #[test]
+    fn describe_without_a_fault_or_a_face_and_with_unknown_codes() {
+        let mut state = CellState {
+            state: 99,
+            object_count: 1,
+            face_id: -1,
+            face_count: 13,
+            view_count: 9,
+            service_count: 1,
+            ..CellState::default()
+        };
+        state.services[0] =
+            ServiceHealth { health: 42, ..service("planner", Health::Healthy, 7, 0, 2) };
+        assert_eq!(
+            state.describe(),
+            "unknown (99): object 1/1, face - (1/13), attempt 0, view 1/9\n  \
+             planner        unknown (42) pid 7        heartbeat    0 ms  restarts 2"
+        );
+        assert_eq!(state.describe().lines().next().unwrap(), state.job_line());
+        let planning = CellState {
+            state: JobState::Planning.code(),
+            object_count: 1,
+            face_id: -1,
+            ..CellState::default()
+        };
+        assert_eq!(planning.job_line(), "planning: object 1/1, face - (-/0), attempt 0, view -/0");
+    }
+}

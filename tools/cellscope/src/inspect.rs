@@ -111,7 +111,7 @@ pub fn state(
             if json {
                 writeln!(out, "{}", state.json())?;
             } else {
-                writeln!(out, "{}", describe_state(&state))?;
+                writeln!(out, "{}", state.describe())?;
             }
             out.flush()?;
             if once {
@@ -126,42 +126,4 @@ pub fn state(
         }
     }
     Ok(())
-}
-
-/// The job in one line: state, object, face, attempt, view.
-pub fn job_line(state: &sandcell_ipc::msg::CellState) -> String {
-    let v = state.json();
-    format!(
-        "{}: object {}/{}, face {} ({}/{}), attempt {}, view {}/{}",
-        v["state"].as_str().unwrap_or("?"),
-        v["object"],
-        v["objects"],
-        v["face_id"],
-        v["face_position"],
-        v["faces"],
-        v["attempt"],
-        v["view"],
-        v["views"],
-    )
-}
-
-/// The cell state for a person: the job line (and its fault), then one line per service.
-pub fn describe_state(state: &sandcell_ipc::msg::CellState) -> String {
-    let v = state.json();
-    let fault = match v["fault"].as_str() {
-        Some(f) if !f.is_empty() => format!(" — {f}"),
-        _ => String::new(),
-    };
-    let mut lines = vec![format!("{}{fault}", job_line(state))];
-    for s in v["services"].as_array().into_iter().flatten() {
-        lines.push(format!(
-            "  {:<14} {:<9} pid {:<8} heartbeat {:>6}  restarts {}",
-            s["name"].as_str().unwrap_or(""),
-            s["health"].as_str().unwrap_or(""),
-            s["pid"],
-            s["heartbeat_age_ms"].as_u64().map_or("-".into(), |a| format!("{a} ms")),
-            s["restarts"]
-        ));
-    }
-    lines.join("\n")
 }

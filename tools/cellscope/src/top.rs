@@ -18,7 +18,6 @@ use sandcell_ipc::services::{
     CELL_STATE, CONTROLLER_STATUS, HEARTBEAT, JOINT_COMMAND, JOINT_STATE, WRENCH,
 };
 
-use crate::describe::Describe;
 use crate::hz::Rate;
 
 /// What the dashboard shows, gathered between two frames.
@@ -132,16 +131,13 @@ fn draw(frame: &mut Frame<'_>, view: &View, domain: &Domain) {
         Layout::vertical([Constraint::Length(4), Constraint::Min(8), Constraint::Length(8)])
             .areas(frame.area());
     let job = match &view.cell {
-        Some(cell) => {
-            let v = cell.json();
-            vec![
-                Line::from(format!("job {}", crate::inspect::job_line(cell))),
-                Line::from(format!(
-                    "fault: {}",
-                    v["fault"].as_str().filter(|f| !f.is_empty()).unwrap_or("none")
-                )),
-            ]
-        }
+        Some(cell) => vec![
+            Line::from(format!("job {}", cell.job_line())),
+            Line::from(format!(
+                "fault: {}",
+                Some(cell.fault.as_str()).filter(|f| !f.is_empty()).unwrap_or("none")
+            )),
+        ],
         None => vec![Line::from("no supervisor in this domain (no cell state)")],
     };
     frame.render_widget(
@@ -154,9 +150,9 @@ fn draw(frame: &mut Frame<'_>, view: &View, domain: &Domain) {
     let restarts: BTreeMap<String, (u32, String)> = view
         .cell
         .iter()
-        .flat_map(|c| c.services.iter().take(c.service_count as usize))
+        .flat_map(|c| c.services())
         .map(|s| {
-            let health = sandcell_ipc::msg::Health::from_code(s.health).map_or("?", |h| h.name());
+            let health = s.health().map_or("?", |h| h.name());
             (s.name.as_str().to_owned(), (s.restarts, health.to_owned()))
         })
         .collect();
