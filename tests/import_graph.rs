@@ -323,10 +323,11 @@ fn scan_structure(
         match &tokens[i].tok {
             Tok::Punct(p) if p == "#" && punct(tokens, i + 1, "[") => {
                 // An attribute: remember `#[path = "…"]` for the `mod` that follows.
-                if ident(tokens, i + 2) == Some("path") && punct(tokens, i + 3, "=") {
-                    if let Some(Token { tok: Tok::Str(s), .. }) = tokens.get(i + 4) {
-                        pending_path = Some(s.clone());
-                    }
+                if ident(tokens, i + 2) == Some("path")
+                    && punct(tokens, i + 3, "=")
+                    && let Some(Token { tok: Tok::Str(s), .. }) = tokens.get(i + 4)
+                {
+                    pending_path = Some(s.clone());
                 }
                 let mut depth = 0;
                 i += 1;
