@@ -37,8 +37,6 @@ use sandcell_ipc::services::{
     PLANNER_COMMAND, ROBOT_COMMAND, SCANNER_COMMAND, SENSOR_COMMAND, SUPERVISOR_COMMAND, WRENCH,
 };
 
-pub use operator::swap_allowed;
-
 use crate::config::CellConfig;
 use crate::journal::{Journal, Record};
 use crate::machine::{Event, Job, Recovery, Role, in_contact, recovery, robot_moves};

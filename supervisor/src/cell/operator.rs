@@ -343,7 +343,7 @@ impl Cell {
 }
 /// Whether a device may be swapped in `state` (`resume`: where a paused job goes on); the
 /// refusal says why and what to do.
-pub fn swap_allowed(state: State, resume: Option<State>) -> Result<(), String> {
+pub(super) fn swap_allowed(state: State, resume: Option<State>) -> Result<(), String> {
     if in_contact(state) || (state == State::Paused && resume.is_some_and(in_contact)) {
         return Err(format!(
             "the robot is at or in contact with the belt (state {}): swap a device when it is \

@@ -1,10 +1,8 @@
 //! The devices of a cell and the backend that serves each (`[devices.*]`).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use serde::Deserialize;
-
-use super::CellConfig;
 
 /// The devices of the cell.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -86,53 +84,5 @@ impl Backend {
     /// The backend of this name.
     pub fn from_name(name: &str) -> Option<Self> {
         [Self::Sim, Self::Netft, Self::Files].into_iter().find(|b| b.name() == name)
-    }
-}
-
-impl CellConfig {
-    /// The settings of `device`'s `backend`, checked: the Net F/T driver's config (every key
-    /// of `NetFtConfig`), or the scanner's `folder` of scans (its manifest and every file it
-    /// lists).
-    pub fn device_settings(
-        &self,
-        device: &str,
-        config: &DeviceConfig,
-        backend: Backend,
-    ) -> Result<DeviceSettings, String> {
-        match backend {
-            Backend::Netft => {
-                let table = config.netft.clone().unwrap_or_default();
-                let text = toml::to_string(&table).map_err(|e| e.to_string())?;
-                sandcell_netft::NetFtConfig::parse(&text, &format!("devices.{device}.netft"))
-                    .map(|_| DeviceSettings::Netft(text))
-                    .map_err(|e| e.to_string())
-            }
-            Backend::Files => {
-                let mut settings = config.files.clone().unwrap_or_default();
-                let folder = match settings.remove("folder") {
-                    Some(toml::Value::String(folder)) => self.resolve(Path::new(&folder)),
-                    Some(other) => {
-                        return Err(format!("folder = {other}: give the scan folder as a string"));
-                    }
-                    None => {
-                        return Err("missing folder: the scan folder to replay (PCD/PLY files \
-                                    and their views.toml, as `sandcell scans record` writes it)"
-                            .to_owned());
-                    }
-                };
-                if let Some(key) = settings.keys().next() {
-                    return Err(format!("unknown key {key:?}: the files backend takes folder"));
-                }
-                let manifest = sandcell_pointcloud::scanset::Manifest::read(&folder)
-                    .map_err(|e| e.to_string())?;
-                if let Some(missing) =
-                    manifest.view.iter().map(|v| folder.join(&v.file)).find(|f| !f.is_file())
-                {
-                    return Err(format!("{}: listed in views.toml but missing", missing.display()));
-                }
-                Ok(DeviceSettings::Files(folder))
-            }
-            Backend::Sim => Ok(DeviceSettings::Sim),
-        }
     }
 }

@@ -321,6 +321,173 @@ impl CellConfig {
         }
         Ok(())
     }
+
+    /// The settings of `device`'s `backend`, checked: the Net F/T driver's config (every key
+    /// of `NetFtConfig`), or the scanner's `folder` of scans (its manifest and every file it
+    /// lists).
+    pub fn device_settings(
+        &self,
+        device: &str,
+        config: &DeviceConfig,
+        backend: Backend,
+    ) -> Result<DeviceSettings, String> {
+        match backend {
+            Backend::Netft => {
+                let table = config.netft.clone().unwrap_or_default();
+                let text = toml::to_string(&table).map_err(|e| e.to_string())?;
+                sandcell_netft::NetFtConfig::parse(&text, &format!("devices.{device}.netft"))
+                    .map(|_| DeviceSettings::Netft(text))
+                    .map_err(|e| e.to_string())
+            }
+            Backend::Files => {
+                let mut settings = config.files.clone().unwrap_or_default();
+                let folder = match settings.remove("folder") {
+                    Some(toml::Value::String(folder)) => self.resolve(Path::new(&folder)),
+                    Some(other) => {
+                        return Err(format!("folder = {other}: give the scan folder as a string"));
+                    }
+                    None => {
+                        return Err("missing folder: the scan folder to replay (PCD/PLY files \
+                                    and their views.toml, as `sandcell scans record` writes it)"
+                            .to_owned());
+                    }
+                };
+                if let Some(key) = settings.keys().next() {
+                    return Err(format!("unknown key {key:?}: the files backend takes folder"));
+                }
+                let manifest = sandcell_pointcloud::scanset::Manifest::read(&folder)
+                    .map_err(|e| e.to_string())?;
+                if let Some(missing) =
+                    manifest.view.iter().map(|v| folder.join(&v.file)).find(|f| !f.is_file())
+                {
+                    return Err(format!("{}: listed in views.toml but missing", missing.display()));
+                }
+                Ok(DeviceSettings::Files(folder))
+            }
+            Backend::Sim => Ok(DeviceSettings::Sim),
+        }
+    }
+
+    /// Checks one service's settings.
+    fn check_service(&self, name: &str, service: &ServiceConfig) -> Result<(), ConfigError> {
+        let key = |k: &str| format!("services.{name}.{k}");
+        let bad = |k: &str, message: String| {
+            Err(ConfigError::Value { path: PathBuf::new(), key: key(k), message })
+        };
+        let valid_name = !name.is_empty()
+            && name.len() <= 32
+            && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+        if !valid_name {
+            return Err(ConfigError::Value {
+                path: PathBuf::new(),
+                key: format!("services.{name}"),
+                message: "a service name has 1 to 32 characters from A-Z, a-z, 0-9, '-', '_'"
+                    .to_owned(),
+            });
+        }
+        match (&service.builtin, &service.command) {
+            (Some(builtin), None) => {
+                if !BUILTINS.contains(&builtin.as_str()) {
+                    return bad(
+                        "builtin",
+                        format!(
+                            "{builtin:?} is not a builtin service: use one of {}",
+                            BUILTINS.join(", ")
+                        ),
+                    );
+                }
+                if let Some(role) = &service.role
+                    && role != builtin
+                {
+                    return bad(
+                        "role",
+                        format!("{role:?}: a builtin's role is its name, {builtin:?}"),
+                    );
+                }
+            }
+            (None, Some(_)) => {}
+            (Some(_), Some(_)) => {
+                return bad("builtin", "give either builtin or command, not both".to_owned());
+            }
+            (None, None) => {
+                return bad(
+                    "builtin",
+                    format!("missing: give builtin (one of {}) or command", BUILTINS.join(", ")),
+                );
+            }
+        }
+        if let Some(role) = &service.role
+            && !BUILTINS.contains(&role.as_str())
+        {
+            return bad("role", format!("{role:?}: use one of {}", BUILTINS.join(", ")));
+        }
+        if let Some(role) = service.role()
+            && self.services.iter().filter(|(_, s)| s.role() == Some(role)).count() > 1
+        {
+            return bad("role", format!("two services have the role {role:?}: give it to one"));
+        }
+        let positive = [
+            ("restart-window-s", service.restart_window_s),
+            ("ready-timeout-s", service.ready_timeout_s),
+            ("busy-timeout-s", service.busy_timeout_s),
+        ];
+        for (k, value) in positive {
+            if !(value.is_finite() && value > 0.0 && value <= 86_400.0) {
+                return bad(k, format!("{value}: give a positive number of seconds up to a day"));
+            }
+        }
+        if service.heartbeat_timeout_ms < 200 {
+            return bad(
+                "heartbeat-timeout-ms",
+                format!(
+                    "{}: services beat every 100 ms, give at least 200",
+                    service.heartbeat_timeout_ms
+                ),
+            );
+        }
+        if service.backoff_initial_ms == 0 || service.backoff_max_ms < service.backoff_initial_ms {
+            return bad(
+                "backoff-initial-ms",
+                format!(
+                    "{} (max {}): give 1 ms or more, and backoff-max-ms at least as much",
+                    service.backoff_initial_ms, service.backoff_max_ms
+                ),
+            );
+        }
+        if let Some(file) = &service.config {
+            let path = self.resolve(file);
+            let checked = match service.builtin.as_deref() {
+                Some("sim") => {
+                    sandcell_sim::SimConfig::load(&path).map(drop).map_err(|e| e.to_string())
+                }
+                Some("planner") => sandcell_planner::config::PlannerConfig::load(&path)
+                    .map(drop)
+                    .map_err(|e| e.to_string()),
+                Some("controller") => sandcell_controller::service::load_config(&path)
+                    .map_err(|e| e.to_string())
+                    .and_then(|params| {
+                        sandcell_controller::executor::Executor::new(
+                            &sandcell_cell::CellGeometry::default(),
+                            &params,
+                        )
+                        .map(drop)
+                        .map_err(|e| format!("{}: {e}", path.display()))
+                    }),
+                Some(driver @ ("netft" | "scanner-files")) => Err(format!(
+                    "the {driver} driver takes its settings from its device (devices.sensor.netft, \
+                     devices.scanner.files)"
+                )),
+                Some(other) => Err(format!("the {other} service has no config file")),
+                None => std::fs::metadata(&path)
+                    .map(drop)
+                    .map_err(|e| format!("{}: {e}", path.display())),
+            };
+            if let Err(message) = checked {
+                return bad("config", message);
+            }
+        }
+        Ok(())
+    }
 }
 
 impl ConfigError {

@@ -15,139 +15,24 @@
 //! and receives [`ProcessEvent`]s.
 
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
 use crossbeam_channel::{Receiver, Sender};
 use sandcell_ipc::Domain;
-use sandcell_ipc::msg::{Health, ServiceState};
+use sandcell_ipc::msg::Health;
 
 mod budget;
+mod status;
 mod watch;
 
 pub use budget::{Decision, RestartBudget};
+pub use status::{ProcessEvent, ProcessSpec, ServiceStatus};
 pub use watch::describe;
 
-use crate::config::ServiceConfig;
-use watch::Watch;
-
-/// How often the manager looks at its processes.
-const POLL: Duration = Duration::from_millis(10);
-/// How often it lists the domain's nodes.
-const NODE_POLL: Duration = Duration::from_millis(250);
-
-/// What to start for one service.
-#[derive(Debug, Clone)]
-pub struct ProcessSpec {
-    /// The service's name in the cell config.
-    pub name: String,
-    /// The program.
-    pub program: PathBuf,
-    /// Its arguments.
-    pub args: Vec<String>,
-    /// Environment added to the supervisor's.
-    pub env: Vec<(String, String)>,
-    /// The log file its stdout and stderr are appended to.
-    pub log: PathBuf,
-    /// Not started with the others: a hardware driver waiting for a device swap
-    /// ([`ProcessManager::enable`]).
-    pub standby: bool,
-    /// Restart policy, budget and deadlines.
-    pub settings: ServiceConfig,
-}
-
-/// What happened to a process, in the order it happened.
-#[derive(Debug, Clone, PartialEq)]
-pub enum ProcessEvent {
-    /// Started with this pid.
-    Started {
-        /// The service.
-        service: String,
-        /// Its pid.
-        pid: u32,
-    },
-    /// Its first heartbeat past `starting` arrived.
-    Ready {
-        /// The service.
-        service: String,
-    },
-    /// It is being stopped (SIGTERM sent) for `reason`.
-    Stopping {
-        /// The service.
-        service: String,
-        /// Why.
-        reason: String,
-    },
-    /// It did not end within its grace period: SIGKILL sent.
-    Killed {
-        /// The service.
-        service: String,
-    },
-    /// It ended.
-    Exited {
-        /// The service.
-        service: String,
-        /// How, in words (`exit status 0`, `signal 9 (SIGKILL)`).
-        status: String,
-        /// Whether it counts as a failure.
-        failure: bool,
-    },
-    /// Resources of dead nodes were removed.
-    Cleaned {
-        /// The service whose end led to the cleanup.
-        service: String,
-        /// The dead nodes removed (name and pid).
-        nodes: Vec<(String, i32)>,
-    },
-    /// It starts again after `after`.
-    RestartScheduled {
-        /// The service.
-        service: String,
-        /// The backoff.
-        after: Duration,
-        /// Restarts within the window, this one included.
-        in_window: u32,
-    },
-    /// Its restart budget is used up (or its policy is `never`).
-    GaveUp {
-        /// The service.
-        service: String,
-        /// Why.
-        reason: String,
-    },
-}
-
-/// One service as the manager sees it.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ServiceStatus {
-    /// The service's name.
-    pub name: String,
-    /// Its health.
-    pub health: Health,
-    /// Pid of the running instance (0: none).
-    pub pid: u32,
-    /// Restarts since the cell started.
-    pub restarts: u32,
-    /// Incremented on every start: a request sent to generation g is lost if it changes.
-    pub generation: u64,
-    /// Age of its newest heartbeat.
-    pub heartbeat_age: Option<Duration>,
-    /// What its newest heartbeat said.
-    pub state: Option<ServiceState>,
-    /// Why it is degraded (from its heartbeat), failed or dead; empty otherwise.
-    pub reason: String,
-    /// False while it is meant to be stopped (a standby driver, or disabled by a swap).
-    pub enabled: bool,
-}
-
-/// What the job asks of the manager's thread.
-enum Request {
-    Shutdown,
-    Enable(String),
-    Disable(String, String),
-    SetArg(String, String, String),
-}
+use status::lock;
+use watch::{Request, Watch};
 
 /// The manager's handle, owned by the job.
 #[derive(Debug)]
@@ -172,10 +57,6 @@ pub enum StartError {
     /// The manager's thread cannot start or open its ports.
     #[error("cannot start the process manager: {0}")]
     Thread(String),
-}
-
-fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
-    mutex.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 impl ProcessManager {

@@ -5,7 +5,7 @@
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, Sender};
 use sandcell_ipc::Domain;
@@ -13,10 +13,21 @@ use sandcell_ipc::msg::{Health, ServiceState};
 use sandcell_ipc::runtime::create_node;
 use sandcell_ipc::services::HEARTBEAT;
 
-use super::{
-    NODE_POLL, POLL, ProcessEvent, ProcessSpec, Request, RestartBudget, ServiceStatus, lock,
-};
-use crate::process::Decision;
+use super::budget::{Decision, RestartBudget};
+use super::status::{ProcessEvent, ProcessSpec, ServiceStatus, lock};
+
+/// How often the manager looks at its processes.
+const POLL: Duration = Duration::from_millis(10);
+/// How often it lists the domain's nodes.
+const NODE_POLL: Duration = Duration::from_millis(250);
+
+/// What the job asks of the manager's thread.
+pub(super) enum Request {
+    Shutdown,
+    Enable(String),
+    Disable(String, String),
+    SetArg(String, String, String),
+}
 
 /// Where a managed process is in its life.
 #[derive(Debug, Clone, PartialEq)]
