@@ -221,7 +221,42 @@ pub struct PlannerRequest {
     pub face_id: i32,
 }
 
+wire_enum! {
+    /// Why the planner leaves a face of the model out of the plan (see
+    /// [`PlannerReply::unreachable`]).
+    pub enum UnreachableCode {
+        /// A revolute joint (θ1, θ2) would have to leave its limits to present the face.
+        JointLimit = 0 => "joint_limit",
+        /// A carriage (x, y) would have to travel past its end to present the face.
+        BeyondReach = 1 => "beyond_reach",
+        /// A pose the face needs (contact, standoff, the approach between them, inspection)
+        /// collides with a body of the cell.
+        Collision = 2 => "collision",
+        /// No collision-free path between the scan station and the face's standoff pose.
+        NoPath = 3 => "no_path",
+    }
+}
+
+/// A face of the model that the plan leaves out, and why.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("sandcell/UnreachableFace")]
+pub struct UnreachableFace {
+    /// The model's face id.
+    pub face_id: u32,
+    /// [`UnreachableCode`] code.
+    pub code: u32,
+    /// The reason in words, with the numbers (which joint, the value it would need and its
+    /// limit; which bodies collide at which pose).
+    pub reason: MessageText,
+}
+
 /// The planner's reply.
+///
+/// To `plan`: the order of the faces the cell can sand (`face_count`, `order`) and the faces it
+/// cannot (`unreachable_count`, `unreachable`; read them with [`PlannerReply::unreachable`]).
+/// Every sandable face of the model is in exactly one of the two. Unreachable faces do not fail
+/// a plan: a model none of whose faces can be sanded is planned with an empty order.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("sandcell/PlannerReply")]
@@ -240,8 +275,14 @@ pub struct PlannerReply {
     pub face_count: u32,
     /// The planned face order; only the first `face_count` are valid.
     pub order: [u32; MAX_FACES],
-    /// Outcome; an unreachable face is named in the message.
+    /// Outcome. A request for the segments of an unreachable face is refused with the reason.
     pub status: ReplyStatus,
+    /// Faces the plan leaves out (replies to `plan` only).
+    pub unreachable_count: u32,
+    /// Always 0.
+    pub reserved: u32,
+    /// The faces left out, in the model's order; only the first `unreachable_count` are valid.
+    pub unreachable: [UnreachableFace; MAX_FACES],
 }
 
 impl Default for PlannerReply {
@@ -255,7 +296,45 @@ impl Default for PlannerReply {
             face_count: 0,
             order: [0; MAX_FACES],
             status: ReplyStatus::default(),
+            unreachable_count: 0,
+            reserved: 0,
+            unreachable: [UnreachableFace::default(); MAX_FACES],
         }
+    }
+}
+
+impl PlannerReply {
+    /// The faces the plan leaves out, in the model's order: each face's id, its reason code
+    /// (`None` for a code this build does not know) and the reason in words. A count beyond
+    /// [`MAX_FACES`] (from a foreign writer) is read as [`MAX_FACES`].
+    ///
+    /// ```
+    /// use sandcell_ipc::msg::{PlannerReply, UnreachableCode};
+    ///
+    /// let mut reply = PlannerReply::default();
+    /// let reason = "θ1 would need -0.262 rad at the contact pose, limit -0.170 rad";
+    /// assert!(reply.push_unreachable(4, UnreachableCode::JointLimit, reason));
+    /// let faces: Vec<_> = reply.unreachable().collect();
+    /// assert_eq!(faces, [(4, Some(UnreachableCode::JointLimit), reason)]);
+    /// ```
+    pub fn unreachable(&self) -> impl Iterator<Item = (u32, Option<UnreachableCode>, &str)> {
+        let count = (self.unreachable_count as usize).min(MAX_FACES);
+        self.unreachable[..count]
+            .iter()
+            .map(|u| (u.face_id, UnreachableCode::from_code(u.code), u.reason.as_str()))
+    }
+
+    /// Adds a face to those the plan leaves out (the reason is cut to
+    /// [`MessageText::CAPACITY`] bytes); false, and nothing added, when [`MAX_FACES`] are
+    /// listed already.
+    pub fn push_unreachable(&mut self, face_id: u32, code: UnreachableCode, reason: &str) -> bool {
+        let count = self.unreachable_count as usize;
+        let Some(slot) = self.unreachable.get_mut(count) else {
+            return false;
+        };
+        *slot = UnreachableFace { face_id, code: code.code(), reason: MessageText::new(reason) };
+        self.unreachable_count += 1;
+        true
     }
 }
 
@@ -481,4 +560,68 @@ pub struct SupervisorReply {
     pub status: ReplyStatus,
     /// Always 0.
     pub reserved: u32,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_unreachable_faces_of_a_plan_reply_round_trip_through_its_bytes() {
+        let mut reply = PlannerReply { face_count: 2, ..PlannerReply::default() };
+        reply.order[..2].copy_from_slice(&[1, 2]);
+        let limit = "θ1 would need -0.262 rad at the contact pose, limit -0.170 rad";
+        let collision = "at the standoff pose the jaw +x comes within 1.2 mm of the guard \
+                         (allowed 5.0 mm)";
+        assert!(reply.push_unreachable(4, UnreachableCode::JointLimit, limit));
+        assert!(reply.push_unreachable(7, UnreachableCode::Collision, collision));
+        // Copied byte for byte, as shared memory carries it.
+        // SAFETY: a reply has no padding (pinned in `msg::layout_tests`): every byte is defined.
+        let bytes = unsafe {
+            core::slice::from_raw_parts(
+                (&reply as *const PlannerReply).cast::<u8>(),
+                size_of::<PlannerReply>(),
+            )
+        }
+        .to_vec();
+        let mut copy = PlannerReply::default();
+        // SAFETY: the sizes match and every byte of a reply is an integer, float or text byte.
+        unsafe {
+            core::ptr::copy_nonoverlapping(
+                bytes.as_ptr(),
+                (&mut copy as *mut PlannerReply).cast::<u8>(),
+                bytes.len(),
+            );
+        }
+        assert_eq!(copy, reply);
+        let faces: Vec<_> = copy.unreachable().collect();
+        assert_eq!(
+            faces,
+            [
+                (4, Some(UnreachableCode::JointLimit), limit),
+                (7, Some(UnreachableCode::Collision), collision)
+            ]
+        );
+        assert_eq!(copy.order[..copy.face_count as usize], [1, 2]);
+    }
+
+    #[test]
+    fn an_unknown_code_and_a_foreign_count_are_read_safely_and_a_full_list_refuses_more() {
+        let mut reply = PlannerReply::default();
+        for face in 0..MAX_FACES as u32 {
+            assert!(reply.push_unreachable(face, UnreachableCode::NoPath, "no path"));
+        }
+        assert!(!reply.push_unreachable(99, UnreachableCode::NoPath, "no path"));
+        assert_eq!(reply.unreachable().count(), MAX_FACES);
+        reply.unreachable[0].code = 999;
+        reply.unreachable_count = 10_000;
+        let first = reply.unreachable().next().unwrap();
+        assert_eq!(first, (0, None, "no path"));
+        assert_eq!(reply.unreachable().count(), MAX_FACES);
+        // A reason longer than the text's capacity is cut, not refused.
+        let mut reply = PlannerReply::default();
+        assert!(reply.push_unreachable(1, UnreachableCode::Collision, &"x".repeat(400)));
+        let (_, _, reason) = reply.unreachable().next().unwrap();
+        assert!(reason.len() <= MessageText::CAPACITY && reason.ends_with('…'), "{reason}");
+    }
 }

@@ -189,7 +189,8 @@ mod layout_tests {
             ModelerRequest => (24, 8, "sandcell/ModelerRequest"),
             ModelerReply => (296, 8, "sandcell/ModelerReply"),
             PlannerRequest => (56, 8, "sandcell/PlannerRequest"),
-            PlannerReply => (560, 8, "sandcell/PlannerReply"),
+            UnreachableFace => (268, 4, "sandcell/UnreachableFace"),
+            PlannerReply => (17_720, 8, "sandcell/PlannerReply"),
             ControllerRequest => (24, 8, "sandcell/ControllerRequest"),
             ControllerReply => (320, 8, "sandcell/ControllerReply"),
             InspectorRequest => (56, 8, "sandcell/InspectorRequest"),
@@ -249,8 +250,9 @@ mod layout_tests {
             ModelerRequest { request_id, scan_set_id, op, view_count },
             ModelerReply { request_id, model_id, registration_rms_m, face_count, views_used, status },
             PlannerRequest { request_id, model_id, q_start, op, face_id },
+            UnreachableFace { face_id, code, reason },
             PlannerReply { request_id, plan_id, order_cost, first_segment_id, segment_count,
-                face_count, order, status },
+                face_count, order, status, unreachable_count, reserved, unreachable },
             ControllerRequest { request_id, segment_id, op, reserved },
             ControllerReply { request_id, segment_id, contact_force_mean_n, contact_force_std_n,
                 force_rms_error_n, duration_s, outcome, safety_flags, status },
@@ -273,6 +275,10 @@ mod layout_tests {
             assert_eq!(JobState::from_code(state.code()), Some(*state));
         }
         assert_eq!(JobState::from_code(9999), None);
+        for code in UnreachableCode::ALL {
+            assert_eq!(UnreachableCode::from_code(code.code()), Some(*code));
+        }
+        assert_eq!(UnreachableCode::from_code(UnreachableCode::ALL.len() as u32), None);
         assert_eq!(JobState::Sanding.name(), "sanding");
     }
 }
