@@ -66,6 +66,13 @@ fn the_hex_box_is_modeled_with_its_faces() {
     check_model("hex_box.toml");
 }
 
+/// Its +x side leans out 15° (the planner leaves it out: θ1 cannot reach −15°), but the scanner
+/// sees it and the model has it.
+#[test]
+fn the_overhang_box_is_modeled_with_its_overhanging_side() {
+    check_model("overhang_box.toml");
+}
+
 /// A view of the box in the object frame, cut to the field limits and cleaned.
 fn object_frame_view(world: &World, view: &View) -> Vec<[f32; 3]> {
     use nalgebra::Point3;

@@ -431,6 +431,33 @@ mod file_tests {
     }
 
     #[test]
+    fn the_overhang_box_loads_with_its_side_leaning_out_15_degrees() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../objects/overhang_box.toml");
+        let object = Object::load(&path).unwrap();
+        assert_eq!(object.faces.len(), 14);
+        assert_eq!(object.sandable_faces().count(), 13);
+        let side = object.faces.iter().find(|f| f.name == "overhang +x").unwrap();
+        let below_horizon = (-side.normal.z).asin().to_degrees();
+        assert!((below_horizon - 15.0).abs() < 1e-9, "{below_horizon}°");
+        // It leans out as it goes up: 0.052 m from the centre at the bottom, x = 0.052 + z tan 15°
+        // up to the top chamfer (x + z = 0.120).
+        let tan = 15f64.to_radians().tan();
+        let (bottom_edge, top_edge): (Vec<&Point3<f64>>, Vec<_>) =
+            side.polygon.iter().partition(|v| v.z.abs() < 1e-9);
+        assert_eq!((bottom_edge.len(), top_edge.len()), (2, 2), "{:?}", side.polygon);
+        assert!(bottom_edge.iter().all(|v| (v.x - 0.052).abs() < 1e-9), "{bottom_edge:?}");
+        let top_z = 0.068 / (1.0 + tan);
+        for v in &top_edge {
+            assert!((v.z - top_z).abs() < 1e-9 && (v.x - (0.052 + top_z * tan)).abs() < 1e-9);
+        }
+        // The footprint: 0.112 m × 0.090 m less the vertical chamfers' corners (12 mm at −x,
+        // 4 mm at +x, where the side is 8 mm further in than the watch box's).
+        let bottom = object.faces.iter().find(|f| !f.sandable).unwrap();
+        let footprint = 0.112 * 0.09 - 0.012f64.powi(2) - 0.004f64.powi(2);
+        assert!((bottom.area_m2 - footprint).abs() < 1e-9, "{} vs {footprint}", bottom.area_m2);
+    }
+
+    #[test]
     fn a_malformed_ply_is_named_with_the_problem() {
         let dir = std::env::temp_dir().join(format!("sandcell-ply-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
