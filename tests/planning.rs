@@ -1,6 +1,7 @@
 //! The planner on the watch box: collision-free plans re-checked by an independent method, the
 //! repair of a transition through the belt housing, the search in a cluttered cell, the face
-//! order against the exact optimum, unreachable faces by name.
+//! order against the exact optimum, unreachable faces left out with the reason (the overhang
+//! box's leaning side).
 
 use std::path::Path;
 
@@ -12,6 +13,7 @@ use sandcell_planner::job::{
     JobFace, JobPlan, PlanError, SegmentKind, job_face, scan_view_segment,
 };
 use sandcell_planner::order::{GaParams, genetic, held_karp};
+use sandcell_planner::reach::{FacePose, Joint, Unreachable};
 use sandcell_planner::transition::{Method, Planner, TransitionParams};
 use sandcell_sim::object::Object;
 
@@ -293,7 +295,7 @@ fn on_the_watch_box_the_ga_reaches_the_held_karp_optimum_for_95_of_100_seeds() {
 }
 
 #[test]
-fn a_face_that_cannot_be_presented_is_named() {
+fn a_face_that_cannot_be_presented_is_left_out_with_the_reason_and_the_rest_is_planned() {
     let object = watch_box();
     let geometry = CellGeometry::default();
     let mut faces = faces(&object);
@@ -303,15 +305,65 @@ fn a_face_that_cannot_be_presented_is_named() {
         Vector3::new(1.0, 0.0, -1.0).normalize(),
         Point3::new(0.05, 0.0, 0.005),
     ));
-    let error = JobPlan::new(
+    let plan = JobPlan::new(
         &PlannerConfig::default(),
         &object.vertices,
         faces,
         &geometry.scan_views(sandcell_cell::SCAN_TURNS)[0],
     )
-    .unwrap_err();
-    assert!(matches!(error, PlanError::Unreachable(ref list) if list.len() == 1), "{error}");
-    assert!(error.to_string().contains("\"underside lip\""), "{error}");
+    .unwrap();
+    assert_eq!(plan.order().order.len(), 13);
+    let [left_out] = plan.unreachable() else { panic!("{:?}", plan.unreachable()) };
+    assert_eq!((left_out.face_id, left_out.name.as_str()), (99, "underside lip"));
+    assert!(matches!(left_out.reason, Unreachable::JointLimit { .. }), "{left_out}");
+    let error = plan.sanding_segments(&plan.poses()[0].inspect, 99).unwrap_err();
+    assert!(matches!(error, PlanError::Unreachable(_)), "{error}");
+    assert!(error.to_string().contains("\"underside lip\" cannot be sanded: θ1"), "{error}");
+}
+
+#[test]
+fn the_overhang_box_is_sanded_on_every_face_but_its_overhang_and_every_sample_is_free() {
+    let object =
+        Object::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("objects/overhang_box.toml"))
+            .unwrap();
+    let geometry = CellGeometry::default();
+    let config = PlannerConfig::default();
+    let start = geometry.scan_views(sandcell_cell::SCAN_TURNS)[0];
+    let plan = JobPlan::new(&config, &object.vertices, faces(&object), &start).unwrap();
+    let overhang = object.faces.iter().position(|f| f.name == "overhang +x").unwrap() as u32;
+    let [left_out] = plan.unreachable() else { panic!("{:?}", plan.unreachable()) };
+    assert_eq!(left_out.face_id, overhang);
+    let Unreachable::JointLimit { pose, joint, value, limit } = left_out.reason else {
+        panic!("{left_out}");
+    };
+    assert_eq!((pose, joint, limit), (FacePose::Contact, Joint::Theta1, geometry.limits.min[2]));
+    assert!((value + 15f64.to_radians()).abs() < 1e-9, "{left_out}");
+    println!("{left_out}");
+    let report = plan.order();
+    let mut ordered: Vec<u32> = report.order.iter().map(|&i| plan.faces()[i].face_id).collect();
+    ordered.sort_unstable();
+    let others: Vec<u32> =
+        object.sandable_faces().map(|(i, _)| i as u32).filter(|i| *i != overhang).collect();
+    assert_eq!(ordered, others);
+    let checker = Checker::new(&geometry, &object);
+    let reach = plan.collision_model().reach_m();
+    let step = config.transition.max_step_m / 4.0;
+    let mut q: Joints = start;
+    for &i in &report.order {
+        let id = plan.faces()[i].face_id;
+        let mut segments = vec![plan.to_scan_station(&q, Some(id)).unwrap()];
+        segments.extend(plan.sanding_segments(&plan.poses()[i].inspect, id).unwrap());
+        segments.push(plan.to_scan_station(&plan.poses()[i].standoff, Some(id)).unwrap());
+        for segment in &segments {
+            let poses: Vec<Joints> = segment.samples.iter().map(|s| s.q).collect();
+            let contact = segment.kind != SegmentKind::Transition;
+            for pose in densified(&poses, reach, step) {
+                let (gap, pair) = checker.gap(&pose, contact);
+                assert!(gap > 0.0, "face {id} {:?}: {pair} overlap at {pose:?}", segment.kind);
+            }
+        }
+        q = plan.poses()[i].inspect;
+    }
 }
 
 #[test]

@@ -7,6 +7,7 @@
 //!   16 faces, and brute force to check both;
 //! - [`lspb`]: linear segments with parabolic blends, synchronised over the joints;
 //! - [`poses`]: the joint poses that present each face to the belt;
+//! - [`reach`]: why a face cannot be sanded (joint limit, beyond reach, collision, no path);
 //! - [`path`]: straight transitions sampled by the object's motion, and their eq. 12 cost;
 //! - [`collision`]: GJK checks of a pose against the cell's convex bodies, with a margin;
 //! - [`transition`]: collision-free transitions: the straight line, the retract-move-approach
@@ -23,6 +24,7 @@ pub mod lspb;
 pub mod order;
 pub mod path;
 pub mod poses;
+pub mod reach;
 pub mod service;
 pub mod trajectory;
 pub mod transition;

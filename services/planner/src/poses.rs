@@ -10,6 +10,8 @@
 use nalgebra::{Point3, Vector3};
 use sandcell_cell::{CellGeometry, Joints, world_from_object};
 
+use crate::reach::{FacePose, Unreachable, check_limits};
+
 /// A face to present, object frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FaceTarget {
@@ -21,28 +23,9 @@ pub struct FaceTarget {
     pub centroid: Point3<f64>,
 }
 
-/// A face cannot be presented.
-#[derive(Debug, Clone, thiserror::Error, PartialEq)]
-#[error(
-    "face {face:?} cannot be presented to the belt: {joint} = {value:.3} is outside [{min:.3}, {max:.3}]"
-)]
-pub struct Unreachable {
-    /// The face.
-    pub face: String,
-    /// The joint that would leave its limits.
-    pub joint: &'static str,
-    /// The value it would need.
-    pub value: f64,
-    /// Its lower limit.
-    pub min: f64,
-    /// Its upper limit.
-    pub max: f64,
-}
-
-const NAMES: [&str; 4] = ["x", "y", "θ1", "θ2"];
-
 /// The pose that presents `face` with its centroid at the belt plane (`standoff_m` short of it)
-/// on the line y = 0, and θ2 nearest `near_theta2`.
+/// on the line y = 0, and θ2 nearest `near_theta2`; a joint it would put outside its limits is
+/// the error (at the contact pose for `standoff_m` = 0, else at the standoff pose).
 pub fn sanding_pose(
     geometry: &CellGeometry,
     face: &FaceTarget,
@@ -53,22 +36,12 @@ pub fn sanding_pose(
     let horizontal = (n.x * n.x + n.y * n.y).sqrt();
     let theta1 = n.z.atan2(horizontal);
     let theta2 = if horizontal < 1e-9 { near_theta2 } else { (-n.y).atan2(n.x) };
-    let limits = &geometry.limits;
     let theta2 = nearest_turn(geometry, theta2, near_theta2);
     // With x = y = 0, where does the centroid land? Shift x, y to put it on the belt line.
     let at_zero = world_from_object(geometry, &[0.0, 0.0, theta1, theta2]) * face.centroid;
     let q = [geometry.belt.x_m - standoff_m - at_zero.x, -at_zero.y, theta1, theta2];
-    for j in 0..4 {
-        if q[j] < limits.min[j] || q[j] > limits.max[j] {
-            return Err(Unreachable {
-                face: face.name.clone(),
-                joint: NAMES[j],
-                value: q[j],
-                min: limits.min[j],
-                max: limits.max[j],
-            });
-        }
-    }
+    let pose = if standoff_m == 0.0 { FacePose::Contact } else { FacePose::Standoff };
+    check_limits(&geometry.limits, &q, pose)?;
     Ok(q)
 }
 
@@ -159,7 +132,7 @@ mod tests {
     }
 
     #[test]
-    fn a_face_pointing_down_is_reported_by_name() {
+    fn a_face_pointing_down_needs_theta1_below_its_limit() {
         let g = CellGeometry::default();
         let faces = [
             face("top", [0.0, 0.0, 1.0], [0.0, 0.0, 0.06]),
@@ -167,8 +140,26 @@ mod tests {
         ];
         assert!(sanding_pose(&g, &faces[0], 0.0, 0.0).is_ok());
         let error = sanding_pose(&g, &faces[1], 0.0, 0.0).unwrap_err();
-        assert_eq!(error.face, "underside");
-        assert_eq!(error.joint, "θ1");
-        assert!(error.to_string().contains("\"underside\""));
+        let Unreachable::JointLimit { pose, joint, value, limit } = error else {
+            panic!("{error:?}");
+        };
+        assert_eq!((pose, joint), (FacePose::Contact, crate::reach::Joint::Theta1));
+        assert!((value + core::f64::consts::FRAC_PI_4).abs() < 1e-12, "{value}");
+        assert_eq!(limit, g.limits.min[2]);
+    }
+
+    #[test]
+    fn a_face_the_x_carriage_cannot_bring_to_the_belt_is_beyond_reach() {
+        let mut g = CellGeometry::default();
+        g.limits.max[0] = 0.3;
+        let side = face("side +x", [1.0, 0.0, 0.0], [0.06, 0.0, 0.03]);
+        let error = sanding_pose(&g, &side, 0.01, 0.0).unwrap_err();
+        let Unreachable::BeyondReach { pose, joint, value, limit } = error else {
+            panic!("{error:?}");
+        };
+        assert_eq!((pose, joint, limit), (FacePose::Standoff, crate::reach::Joint::X, 0.3));
+        // The belt at 0.70, the head 0.10 ahead of x, the side 0.06 ahead of the head, 10 mm short.
+        assert!((value - 0.53).abs() < 1e-9, "{value}");
+        assert!(error.to_string().contains("beyond the carriage's travel"), "{error}");
     }
 }
