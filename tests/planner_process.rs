@@ -1,12 +1,14 @@
 //! The planner as a process: an object model in, the face order and trajectory segments out;
-//! bad requests and unplannable models refused with the reason.
+//! bad requests refused with the reason, faces the cell cannot sand listed in the plan reply.
 
 mod common;
 
 use std::time::Duration;
 
 use common::{once_model_received, spawn, watch_box_model};
-use sandcell_ipc::msg::{PlannerOp, PlannerReply, PlannerRequest, ReplyCode, SegmentKind};
+use sandcell_ipc::msg::{
+    PlannerOp, PlannerReply, PlannerRequest, ReplyCode, SegmentKind, UnreachableCode,
+};
 use sandcell_ipc::runtime::create_node;
 use sandcell_ipc::services::{OBJECT_MODEL, PLANNER_COMMAND, TRAJECTORY};
 use sandcell_ipc::testing::TestDomain;
@@ -97,8 +99,8 @@ fn the_planner_process_orders_the_faces_and_publishes_the_segments_of_one() {
         let reply = call(7, PlannerOp::Segments, 5, -1, inspect);
         assert_eq!(reply.status.code(), Some(ReplyCode::InvalidRequest), "{:?}", reply.status);
 
-        // A model with a sandable face pointing down cannot be planned; the face is named and
-        // the plan in force stays.
+        // A model with a sandable face pointing down is planned without it: the reply lists
+        // it with the reason, and its segments are refused with the reason.
         let mut bad = watch_box_model(6);
         let bottom = bad.faces[..bad.face_count as usize]
             .iter()
@@ -107,13 +109,34 @@ fn the_planner_process_orders_the_faces_and_publishes_the_segments_of_one() {
         bad.faces[bottom].sandable = 1;
         models.send(bad).unwrap();
         let reply = once_model_received(|| call(8, PlannerOp::Plan, 6, -1, start));
-        assert_eq!(reply.status.code(), Some(ReplyCode::Failed), "{:?}", reply.status);
-        assert!(
-            reply.status.message.as_str().contains(&format!("face {bottom} ")),
-            "{:?}",
-            reply.status
-        );
-        assert_eq!(reply.plan_id, plan.plan_id, "the previous plan is kept");
+        assert!(reply.status.is_ok(), "{:?}", reply.status);
+        assert!(reply.plan_id > plan.plan_id, "a new plan");
+        assert_eq!(reply.face_count, 13, "every other face is planned");
+        assert!(!reply.order[..13].contains(&(bottom as u32)));
+        let unreachable: Vec<_> = reply.unreachable().collect();
+        assert_eq!(unreachable.len(), 1, "{unreachable:?}");
+        let (face, code, reason) = unreachable[0];
+        assert_eq!((face, code), (bottom as u32, Some(UnreachableCode::JointLimit)));
+        assert_eq!(reason, "θ1 would need -1.571 rad at the contact pose, limit -0.170 rad");
+        let refused = call(9, PlannerOp::Segments, 6, bottom as i32, start);
+        assert_eq!(refused.status.code(), Some(ReplyCode::InvalidRequest), "{:?}", refused.status);
+        assert!(refused.status.message.as_str().ends_with(reason), "{:?}", refused.status);
+        assert_eq!(refused.segment_count, 0);
+        assert_eq!(refused.unreachable().count(), 0, "only plan replies list them");
+
+        // A model none of whose faces can be sanded: an empty order, every face with its
+        // reason, not an error.
+        let mut upside_down = watch_box_model(7);
+        for face in &mut upside_down.faces[..upside_down.face_count as usize] {
+            face.sandable = u32::from(face.normal[2] < -0.9);
+        }
+        models.send(upside_down).unwrap();
+        let reply = once_model_received(|| call(10, PlannerOp::Plan, 7, -1, start));
+        assert!(reply.status.is_ok(), "{:?}", reply.status);
+        assert_eq!((reply.face_count, reply.order_cost), (0, 0.0));
+        let unreachable: Vec<_> = reply.unreachable().collect();
+        assert_eq!(unreachable.len(), 1, "{unreachable:?}");
+        assert_eq!(unreachable[0].0, bottom as u32);
     }
     // SAFETY: plain syscall on the child this test started.
     assert_eq!(unsafe { libc::kill(planner.pid() as libc::pid_t, libc::SIGTERM) }, 0);

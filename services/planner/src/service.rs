@@ -1,5 +1,6 @@
 //! The planner process: keeps the newest object models, plans a job on request (face order and
-//! poses), and publishes the trajectory segments the supervisor asks for.
+//! poses; the faces it cannot sand listed in the reply with the reason), and publishes the
+//! trajectory segments the supervisor asks for (refused, with the reason, for a face left out).
 
 use core::time::Duration;
 use std::path::PathBuf;
@@ -9,7 +10,8 @@ use nalgebra::{Point3, Vector3};
 use sandcell_ipc::Domain;
 use sandcell_ipc::msg::{
     ContactSetpoint, FeedPoint, MAX_FACES, MAX_FEED_POINTS, MAX_WAYPOINTS, ObjectModel, PlannerOp,
-    PlannerReply, PlannerRequest, ReplyCode, ReplyStatus, ServiceState, TrajectoryHeader, Waypoint,
+    PlannerReply, PlannerRequest, ReplyCode, ReplyStatus, ServiceState, TrajectoryHeader,
+    UnreachableCode, Waypoint,
 };
 use sandcell_ipc::port::SliceSender;
 use sandcell_ipc::runtime::{Runtime, RuntimeOptions};
@@ -17,6 +19,7 @@ use sandcell_ipc::services::{OBJECT_MODEL, PLANNER_COMMAND, TRAJECTORY};
 
 use crate::config::{ContactConfig, PlannerConfig};
 use crate::job::{JobFace, JobPlan, PlanError, Segment, SegmentKind, job_face, scan_view_segment};
+use crate::reach::Unreachable;
 
 const _: () = assert!(crate::config::MAX_FEED_POINTS == MAX_FEED_POINTS);
 
@@ -166,7 +169,7 @@ pub fn run(args: PlannerArgs) -> anyhow::Result<()> {
 
 fn failed(error: PlanError) -> Refusal {
     let code = match error {
-        PlanError::UnknownFace(_) => ReplyCode::InvalidRequest,
+        PlanError::UnknownFace(_) | PlanError::Unreachable(_) => ReplyCode::InvalidRequest,
         _ => ReplyCode::Failed,
     };
     Refusal(code, error.to_string())
@@ -244,10 +247,14 @@ fn plan(
     let started = std::time::Instant::now();
     let plan = JobPlan::new(config, &hull, faces, &asked.q_start).map_err(failed)?;
     let report = plan.order();
+    for face in plan.unreachable() {
+        tracing::warn!(plan = plan_id, face = face.face_id, reason = %face.reason, "face left out");
+    }
     tracing::info!(
         plan = plan_id,
         model = model.model_id,
         faces = report.order.len(),
+        unreachable = plan.unreachable().len(),
         cost = report.cost,
         ga_cost = report.genetic_cost,
         optimum = report.optimum_cost,
@@ -265,6 +272,19 @@ fn describe(current: &Current, reply: &mut PlannerReply) {
     reply.face_count = report.order.len().min(MAX_FACES) as u32;
     for (slot, &i) in reply.order.iter_mut().zip(&report.order) {
         *slot = faces[i].face_id;
+    }
+    for face in current.plan.unreachable() {
+        reply.push_unreachable(face.face_id, wire_code(&face.reason), &face.reason.to_string());
+    }
+}
+
+/// The wire code of a reason.
+fn wire_code(reason: &Unreachable) -> UnreachableCode {
+    match reason {
+        Unreachable::JointLimit { .. } => UnreachableCode::JointLimit,
+        Unreachable::BeyondReach { .. } => UnreachableCode::BeyondReach,
+        Unreachable::Collision { .. } => UnreachableCode::Collision,
+        Unreachable::NoPath { .. } => UnreachableCode::NoPath,
     }
 }
 
