@@ -687,12 +687,13 @@ mod tests {
                         (collision.moving.as_str(), collision.fixed.as_str()),
                         ("object", "guard")
                     );
-                    let text = face.reason.to_string();
-                    assert!(
-                        text.starts_with("at the standoff pose the object comes within"),
-                        "{text}"
+                    // The object reaches back through the guard.
+                    assert_eq!(collision.distance_m, 0.0);
+                    assert_eq!(
+                        face.reason.to_string(),
+                        "at the standoff pose the object overlaps the guard (it must keep 5.0 mm \
+                         from it)"
                     );
-                    assert!(text.ends_with("of the guard (allowed 5.0 mm)"), "{text}");
                 }
                 other => panic!("face {}: {other:?}", face.face_id),
             }

@@ -160,16 +160,6 @@ impl Unreachable {
             Self::JointLimit { pose, joint, value, limit }
         }
     }
-
-    /// Where it fails (for a missing path: the standoff pose).
-    pub fn pose(&self) -> FacePose {
-        match self {
-            Self::JointLimit { pose, .. }
-            | Self::BeyondReach { pose, .. }
-            | Self::Collision { pose, .. } => *pose,
-            Self::NoPath { .. } => FacePose::Standoff,
-        }
-    }
 }
 
 impl fmt::Display for Unreachable {
@@ -186,6 +176,13 @@ impl fmt::Display for Unreachable {
                 f,
                 "{joint} would need {value:.3} m at the {pose}, beyond the carriage's travel \
                  (limit {limit:.3} m)"
+            ),
+            Self::Collision { pose, collision } if collision.distance_m <= 0.0 => write!(
+                f,
+                "at the {pose} the {} overlaps the {} (it must keep {:.1} mm from it)",
+                collision.moving,
+                collision.fixed,
+                collision.allowed_m * 1e3
             ),
             Self::Collision { pose, collision } => write!(
                 f,
@@ -260,6 +257,19 @@ mod tests {
             collision.to_string(),
             "at the inspection pose the jaw +x comes within 1.2 mm of the scanner housing \
              (allowed 5.0 mm)"
+        );
+        let overlap = Unreachable::Collision {
+            pose: FacePose::Standoff,
+            collision: Collision {
+                moving: "object".into(),
+                fixed: "guard".into(),
+                distance_m: 0.0,
+                allowed_m: 0.005,
+            },
+        };
+        assert_eq!(
+            overlap.to_string(),
+            "at the standoff pose the object overlaps the guard (it must keep 5.0 mm from it)"
         );
     }
 
