@@ -2,7 +2,9 @@
 //! in the journal: a batch of three watch boxes in lockstep, the simulator's second object (the
 //! hex box), and one watch box in real time (1 kHz on the wall clock, the 1 kHz processes at
 //! SCHED_FIFO where the machine grants it). The quick cell's coat wears ten times faster than
-//! the default cell's, so each face is sanded for 5 s.
+//! the default cell's, so each face is sanded for 5 s. An object with a face the cell cannot
+//! reach (an overhang) is sanded everywhere else, across a stop and a resume, and reported as
+//! `sandcell run --json` events.
 
 mod common;
 
@@ -11,7 +13,7 @@ use std::path::Path;
 use std::sync::Mutex;
 use std::time::Duration;
 
-use common::cell::CellDir;
+use common::cell::{CellDir, faces_done, wait_for};
 use common::spawn;
 use sandcell_ipc::testing::TestDomain;
 use sandcell_supervisor::journal::Record;
@@ -199,4 +201,83 @@ fn one_watch_box_in_real_time_passes_every_face_or_faults_only_on_the_hosts_real
          ({reason})",
         done.len()
     );
+}
+
+/// The JSON events of a `sandcell run --json`, each checked to be one object with an `event`.
+fn events(lines: &[String]) -> Vec<serde_json::Value> {
+    lines
+        .iter()
+        .map(|l| {
+            let event: serde_json::Value =
+                serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON: {l:?} ({e})"));
+            assert!(event["event"].is_string() && event["wall_s"].is_number(), "{event}");
+            event
+        })
+        .collect()
+}
+
+fn named<'a>(events: &'a [serde_json::Value], name: &str) -> Vec<&'a serde_json::Value> {
+    events.iter().filter(|e| e["event"] == name).collect()
+}
+
+#[test]
+fn a_face_the_cell_cannot_reach_is_reported_and_every_other_face_passes_across_a_resume() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let domain = TestDomain::new("e2eover");
+    let cell = CellDir::with("e2eover", |t| t.replace("watch_box.toml", "overhang_box.toml"));
+    let config = cell.config();
+    let sandable = sandable_faces("overhang_box.toml");
+
+    // Two faces done, then SIGTERM: the batch stops and keeps its journal.
+    let mut first = spawn(&domain, "supervisor", &["run", "--config", &config, "--json"]);
+    wait_for("two faces done", Duration::from_secs(300), || faces_done(&cell.journal()).len() >= 2);
+    // SAFETY: plain syscall on the process this test started.
+    assert_eq!(unsafe { libc::kill(first.pid() as libc::pid_t, libc::SIGTERM) }, 0);
+    let (status, lines) = first.lines_until_exit(Duration::from_secs(60));
+    assert!(!status.success(), "a stopped batch is not done");
+    let before = events(&lines);
+    let planned = named(&before, "planned");
+    assert_eq!(planned.len(), 1, "{before:#?}");
+    let unreachable = planned[0]["unreachable"].as_array().unwrap();
+    assert_eq!(unreachable.len(), 1, "{planned:?}");
+    let face = unreachable[0]["face"]["id"].as_u64().unwrap() as u32;
+    let direction = unreachable[0]["face"]["direction"].as_str().unwrap().to_owned();
+    let reason = unreachable[0]["reason"].as_str().unwrap().to_owned();
+    assert!(direction.starts_with("overhang") && direction.ends_with("15° down"), "{direction}");
+    assert!(reason.contains("θ1") && reason.contains("limit"), "{reason}");
+    assert_eq!(planned[0]["order"].as_array().unwrap().len(), sandable - 1);
+    assert!(!named(&before, "face_attempt").is_empty());
+    assert!(named(&before, "face_attempt").iter().all(|e| e["face"]["direction"] != "?"));
+    assert!(!named(&before, "stopping").is_empty(), "{before:#?}");
+    println!("not reachable: face {face} ({direction}): {reason}");
+
+    // Started again: the rest of the object is sanded; the unreachable face never is.
+    let mut again = spawn(&domain, "supervisor", &["run", "--config", &config, "--json"]);
+    let (status, lines) = again.lines_until_exit(Duration::from_secs(900));
+    let after = events(&lines);
+    assert!(status.success(), "{after:#?}");
+    assert_eq!(named(&after, "batch_resumed").len(), 1);
+    let replanned = named(&after, "planned");
+    assert_eq!(replanned[0]["unreachable"][0]["face"]["id"], face);
+    assert!(replanned[0]["done_before"].as_u64().unwrap() >= 2);
+    let report = named(&after, "report");
+    assert_eq!(report[0]["objects"][0]["unreachable"].as_array().unwrap().len(), 1);
+    assert_eq!(report[0]["objects"][0]["passed"], sandable as u64 - 1);
+    assert_eq!(named(&after, "batch_ended")[0]["done"], true);
+
+    let records = cell.journal();
+    let journalled: Vec<&Record> =
+        records.iter().filter(|r| matches!(r, Record::Unreachable { .. })).collect();
+    assert_eq!(journalled.len(), 1, "journalled once across the resume: {journalled:?}");
+    assert!(
+        !records.iter().any(|r| matches!(r, Record::Sanded { face: f, .. } if *f == face)),
+        "the unreachable face was sanded"
+    );
+    let done = faces_done(&records);
+    let unique: BTreeSet<u32> = done.iter().map(|(f, _)| *f).collect();
+    assert_eq!(unique.len(), done.len(), "a face done twice: {done:?}");
+    assert_eq!(done.len(), sandable - 1, "{done:?}");
+    assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
+    assert!(matches!(records.last(), Some(Record::BatchEnded { how, .. }) if how == "done"));
+    assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
 }

@@ -122,6 +122,21 @@ impl Proc {
     pub fn pid(&self) -> u32 {
         self.child.id()
     }
+
+    /// Waits up to `timeout` for the process to exit; its status and every line it printed
+    /// that was not read before.
+    pub fn lines_until_exit(
+        &mut self,
+        timeout: Duration,
+    ) -> (std::process::ExitStatus, Vec<String>) {
+        let status = self.wait_exit(timeout);
+        // The reader thread ends at the pipe's end of file.
+        let mut lines = Vec::new();
+        while let Ok(line) = self.lines.recv_timeout(Duration::from_secs(5)) {
+            lines.push(line);
+        }
+        (status, lines)
+    }
 }
 
 impl Drop for Proc {

@@ -102,13 +102,36 @@ impl Cell {
             .filter(|f| !done.contains(f))
             .collect();
         self.work.order = order.clone();
+        // Faces the cell cannot present to the belt are left out, journalled once per object
+        // (a resumed batch plans them out again), and reported.
+        let journalled = progress.faces_unreachable(object);
+        let mut unreachable = Vec::new();
+        for (face, _, reason) in reply.unreachable() {
+            let face_ref = self.face_ref(face);
+            if !journalled.contains(&face) {
+                self.record(Record::Unreachable {
+                    object,
+                    face,
+                    direction: face_ref.direction.clone(),
+                    reason: reason.to_owned(),
+                })?;
+            }
+            unreachable.push(report::UnreachableFace { face: face_ref, reason: reason.to_owned() });
+        }
+        let skipped = order.is_empty() && done.is_empty() && !unreachable.is_empty();
         let event = report::Event::Planned {
             object,
             order: order.iter().map(|f| self.face_ref(*f)).collect(),
             done_before: done.len(),
-            unreachable: Vec::new(),
+            unreachable,
         };
         self.emit(event);
+        if skipped {
+            self.emit(report::Event::ObjectSkipped {
+                object,
+                reason: "no face of it can be presented to the belt in this cell".to_owned(),
+            });
+        }
         self.record(Record::Planned {
             object,
             model_id: self.work.model_id,
