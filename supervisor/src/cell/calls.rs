@@ -336,6 +336,9 @@ impl Cell {
                 Err(error) => return Err(self.lost(role, &error.to_string())),
             }
             if self.generation(role) != generation {
+                // That generation's failure is this interruption: the service watch in
+                // `between` must not journal it a second time once it sees the restart.
+                self.handled_failure.insert(self.service_of(role), generation);
                 return Err(self.lost(role, "it restarted before it replied"));
             }
             self.between()?;
