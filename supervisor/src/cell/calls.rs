@@ -234,11 +234,7 @@ impl Cell {
                 return Ok(state.q);
             }
             if Instant::now() > deadline {
-                return Err(Interrupt::Lost {
-                    service: self.service_of(Role::Robot),
-                    role: Role::Robot,
-                    why: "no joint state for 10 s".to_owned(),
-                });
+                return Err(self.lost(Role::Robot, None, "no joint state for 10 s"));
             }
             self.pause_slice()?;
         }
@@ -303,14 +299,18 @@ impl Cell {
         let generation = self.generation(role);
         let deadline = Instant::now() + timeout;
         loop {
-            let pending = client.request(request).map_err(|e| self.lost(role, &e.to_string()))?;
+            let pending = client
+                .request(request)
+                .map_err(|e| self.lost(role, Some(generation), &e.to_string()))?;
             if pending.reached_a_server() {
                 return Ok((pending, generation));
             }
             if Instant::now() > deadline {
-                return Err(
-                    self.lost(role, &format!("no server took the request within {timeout:?}"))
-                );
+                return Err(self.lost(
+                    role,
+                    None,
+                    &format!("no server took the request within {timeout:?}"),
+                ));
             }
             self.pause_slice()?;
         }
@@ -333,23 +333,23 @@ impl Cell {
             match client.wait_reply(pending, SLICE) {
                 Ok(reply) => return Ok(reply),
                 Err(CallError::Timeout { .. }) => {}
-                Err(error) => return Err(self.lost(role, &error.to_string())),
+                Err(error) => return Err(self.lost(role, Some(generation), &error.to_string())),
             }
             if self.generation(role) != generation {
-                // That generation's failure is this interruption: the service watch in
-                // `between` must not journal it a second time once it sees the restart.
-                self.handled_failure.insert(self.service_of(role), generation);
-                return Err(self.lost(role, "it restarted before it replied"));
+                return Err(self.lost(role, Some(generation), "it restarted before it replied"));
             }
             self.between()?;
             if Instant::now() > deadline {
-                return Err(self.lost(role, &format!("no reply within {timeout:?}")));
+                return Err(self.lost(role, None, &format!("no reply within {timeout:?}")));
             }
         }
     }
 
-    pub(super) fn lost(&self, role: Role, why: &str) -> Interrupt {
-        Interrupt::Lost { service: self.service_of(role), role, why: why.to_owned() }
+    /// The step lost the service of `role`; `failed`: the generation of its process that
+    /// failed, when the loss is a failure of the process (it died, restarted or cut the
+    /// connection), so that the failure is journalled once however many places see it.
+    pub(super) fn lost(&self, role: Role, failed: Option<u64>, why: &str) -> Interrupt {
+        Interrupt::Lost { service: self.service_of(role), role, why: why.to_owned(), failed }
     }
 
     /// Waits until the service of `role` is ready.
@@ -457,18 +457,24 @@ impl Cell {
                     _ => continue,
                 }
             };
-            if self.handled_failure.insert(status.name.clone(), failed) == Some(failed) {
+            if self.handled_failure.get(&status.name) == Some(&failed) {
                 continue;
             }
-            let Some(role) = self.roles_of(&status.name).first().copied() else { continue };
+            let Some(role) = self.roles_of(&status.name).first().copied() else {
+                self.handled_failure.insert(status.name.clone(), failed);
+                continue;
+            };
             let why = if status.reason.is_empty() {
                 format!("is {}", status.health.name())
             } else {
                 format!("is {}: {}", status.health.name(), status.reason)
             };
             if recovery(state, role) != Recovery::Continue {
-                return Err(Interrupt::Lost { service: status.name.clone(), role, why });
+                // `handle` journals it and marks it handled.
+                let service = status.name.clone();
+                return Err(Interrupt::Lost { service, role, why, failed: Some(failed) });
             }
+            self.handled_failure.insert(status.name.clone(), failed);
             self.emit(report::Event::ServiceFailed {
                 state: state.name().to_owned(),
                 service: status.name.clone(),

@@ -53,8 +53,9 @@ const SLICE: Duration = Duration::from_millis(20);
 /// Why a step did not finish.
 #[derive(Debug)]
 enum Interrupt {
-    /// A service died, hung or restarted while the step needed it.
-    Lost { service: String, role: Role, why: String },
+    /// A service died, hung or restarted while the step needed it; `failed` is the
+    /// generation of its process that failed, if the loss is a failure of the process.
+    Lost { service: String, role: Role, why: String, failed: Option<u64> },
     /// A service's restart budget is used up, or something else the job cannot recover from.
     Fatal(String),
     /// The robot was stopped by the controller's safety checks.
@@ -329,15 +330,21 @@ impl Cell {
     fn handle(&mut self, interrupt: Interrupt) -> anyhow::Result<Option<State>> {
         let state = self.job.state();
         match interrupt {
-            Interrupt::Lost { service, role, why } => {
+            Interrupt::Lost { service, role, why, failed } => {
                 let recovery = recovery(state, role);
                 let what = format!("{why}; recovery: {recovery:?}");
-                self.emit(report::Event::ServiceLost {
-                    state: state.name().to_owned(),
-                    service: service.clone(),
-                    what: what.clone(),
-                });
-                self.incident(&service, &what)?;
+                // One failure, one incident: the request that lost the service and the
+                // watch on every service may both see it.
+                let first = failed
+                    .is_none_or(|g| self.handled_failure.insert(service.clone(), g) != Some(g));
+                if first {
+                    self.emit(report::Event::ServiceLost {
+                        state: state.name().to_owned(),
+                        service: service.clone(),
+                        what: what.clone(),
+                    });
+                    self.incident(&service, &what)?;
+                }
                 match recovery {
                     Recovery::Continue | Recovery::Retry => {}
                     Recovery::RedoFrom(then) => {

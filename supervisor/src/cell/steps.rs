@@ -169,11 +169,8 @@ impl Cell {
             }
             if missing {
                 // The planner lost the model (it and the modeler restarted): model again.
-                return Err(Interrupt::Lost {
-                    service: self.service_of(Role::Modeler),
-                    role: Role::Modeler,
-                    why: format!("the planner does not have model {}", self.work.model_id),
-                });
+                let why = format!("the planner does not have model {}", self.work.model_id);
+                return Err(self.lost(Role::Modeler, None, &why));
             }
             self.check_ok("planner", &reply.status)?;
             self.work.planner_generation = generation;
