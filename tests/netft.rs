@@ -11,7 +11,7 @@ use sandcell_ipc::msg::{
     DeviceOp, DeviceReply, DeviceRequest, Heartbeat, ReplyCode, SensorStatus, ServiceState,
     WrenchSample, sensor_flags,
 };
-use sandcell_ipc::port::Receiver;
+use sandcell_ipc::port::{CellNode, Receiver};
 use sandcell_ipc::runtime::create_node;
 use sandcell_ipc::services::{HEARTBEAT, SENSOR_COMMAND, SENSOR_STATUS, WRENCH};
 use sandcell_ipc::testing::TestDomain;
@@ -44,9 +44,29 @@ fn expected(ft_sequence: u32) -> ([f64; 3], [f64; 3]) {
     (f, [t[0] + 0.08 * f[1], t[1] - 0.08 * f[0], t[2]])
 }
 
+/// The test's ports, opened before the driver starts, so that they see its first heartbeats
+/// and records (a receiver that opens later gets only a publisher's newest sample).
+struct Ports {
+    node: CellNode,
+    beats: Receiver<Heartbeat>,
+    wrenches: Receiver<WrenchSample>,
+    statuses: Receiver<SensorStatus>,
+}
+
+impl Ports {
+    fn open(domain: &TestDomain) -> Ports {
+        let node = create_node("test", domain.domain()).unwrap();
+        let beats = HEARTBEAT.receiver(&node, 64).unwrap();
+        let wrenches = WRENCH.receiver(&node, 1024).unwrap();
+        let statuses = SENSOR_STATUS.receiver(&node, 16).unwrap();
+        Ports { node, beats, wrenches, statuses }
+    }
+}
+
 struct Rig {
     domain: TestDomain,
     fake: FakeNetFt,
+    ports: Ports,
     driver: Proc,
     dir: std::path::PathBuf,
 }
@@ -58,12 +78,14 @@ impl Rig {
         let dir = std::env::temp_dir().join(format!("sandcell-{}", domain.name()));
         std::fs::create_dir_all(&dir).unwrap();
         let config = driver_config(&dir, fake.addr());
+        let ports = Ports::open(&domain);
         let driver =
             spawn(&domain, "netft", &["service", "netft", "--config", config.to_str().unwrap()]);
-        Rig { domain, fake, driver, dir }
+        Rig { domain, fake, ports, driver, dir }
     }
 
     fn finish(mut self) {
+        drop(self.ports);
         stop(&mut self.driver);
         let stats = self.fake.stats();
         assert!(stats.stops >= 1 && !stats.streaming, "the driver stops the stream: {stats:?}");
@@ -106,6 +128,17 @@ fn wait_heartbeat(
             None => panic!("no heartbeat {what} within {timeout:?}"),
         }
     }
+}
+
+/// Waits for the driver's first heartbeat past `starting`, which must say `ready`: the driver
+/// is ready at the sensor's first record, not only once some fault has come and gone.
+fn wait_ready(beats: &Receiver<Heartbeat>, pid: u32) -> Heartbeat {
+    let beat = wait_heartbeat(beats, pid, Duration::from_secs(20), "past starting", |b| {
+        b.state() != Some(ServiceState::Starting)
+    });
+    assert_eq!(beat.state(), Some(ServiceState::Ready), "{:?}", beat.fault.as_str());
+    assert!(beat.fault.as_str().is_empty(), "{}", beat.fault.as_str());
+    beat
 }
 
 fn next_wrench(wrenches: &Receiver<WrenchSample>, timeout: Duration) -> WrenchSample {
@@ -156,18 +189,13 @@ fn status_until(
 #[test]
 fn ten_thousand_samples_are_published_scaled_into_the_tool_frame_and_biased_on_request() {
     let rig = Rig::start("ftscale");
-    let node = create_node("test", rig.domain.domain()).unwrap();
-    let beats = HEARTBEAT.receiver(&node, 64).unwrap();
-    let wrenches = WRENCH.receiver(&node, 1024).unwrap();
-    let statuses = SENSOR_STATUS.receiver(&node, 16).unwrap();
+    let Ports { node, beats, wrenches, statuses } = &rig.ports;
     let pid = rig.driver.pid();
-    wait_heartbeat(&beats, pid, Duration::from_secs(20), "ready", |b| {
-        b.state() == Some(ServiceState::Ready)
-    });
+    wait_ready(beats, pid);
 
     let mut previous: Option<WrenchSample> = None;
     for _ in 0..10_000 {
-        let w = next_wrench(&wrenches, Duration::from_secs(2));
+        let w = next_wrench(wrenches, Duration::from_secs(2));
         let (force, torque) = expected(w.sensor_sequence as u32);
         for k in 0..3 {
             assert!((w.force[k] - force[k]).abs() < 1e-9, "{w:?} vs {force:?}");
@@ -183,14 +211,14 @@ fn ten_thousand_samples_are_published_scaled_into_the_tool_frame_and_biased_on_r
         previous = Some(w);
     }
     // The status is published every 100 ms: wait for the one that counts them all.
-    let status = status_until(&statuses, Duration::from_secs(2), "counting 10,000", |s| {
+    let status = status_until(statuses, Duration::from_secs(2), "counting 10,000", |s| {
         s.received >= 10_000
     });
     assert_eq!((status.lost, status.rejected, status.out_of_order), (0, 0, 0), "{status:?}");
 
     // Bias: the reply comes once the records are averaged; from then on every sample is the
     // raw wrench less one constant bias.
-    let client = SENSOR_COMMAND.client(&node).unwrap();
+    let client = SENSOR_COMMAND.client(node).unwrap();
     let bias =
         DeviceRequest { request_id: 7, op: DeviceOp::Bias.code(), ..DeviceRequest::default() };
     let reply: DeviceReply = client.call(bias, Duration::from_secs(3)).unwrap();
@@ -198,7 +226,7 @@ fn ten_thousand_samples_are_published_scaled_into_the_tool_frame_and_biased_on_r
     while wrenches.receive().unwrap().is_some() {}
     let mut offset: Option<[f64; 6]> = None;
     for _ in 0..100 {
-        let w = next_wrench(&wrenches, Duration::from_secs(2));
+        let w = next_wrench(wrenches, Duration::from_secs(2));
         assert_eq!(w.sensor_flags, 0, "biased: {w:?}");
         let (force, torque) = expected(w.sensor_sequence as u32);
         let d: [f64; 6] = core::array::from_fn(|k| {
@@ -217,45 +245,40 @@ fn ten_thousand_samples_are_published_scaled_into_the_tool_frame_and_biased_on_r
     let reply: DeviceReply = client.call(brake, Duration::from_secs(3)).unwrap();
     assert_eq!(reply.status.code(), Some(ReplyCode::InvalidRequest));
     assert!(reply.status.message.as_str().contains("brake"), "{}", reply.status.message.as_str());
-    drop((beats, wrenches, statuses, client, node));
+    drop(client);
     rig.finish();
 }
 
 #[test]
 fn losses_junk_status_faults_and_silence_are_counted_and_reported_and_streaming_resumes() {
     let rig = Rig::start("ftfault");
-    let node = create_node("test", rig.domain.domain()).unwrap();
-    let beats = HEARTBEAT.receiver(&node, 64).unwrap();
-    let wrenches = WRENCH.receiver(&node, 1024).unwrap();
-    let statuses = SENSOR_STATUS.receiver(&node, 16).unwrap();
+    let Ports { beats, wrenches, statuses, .. } = &rig.ports;
     let pid = rig.driver.pid();
-    wait_heartbeat(&beats, pid, Duration::from_secs(20), "ready", |b| {
-        b.state() == Some(ServiceState::Ready)
-    });
+    wait_ready(beats, pid);
 
     // Dropped records, short and garbage datagrams: counted exactly, the driver goes on.
     rig.fake.drop_next(37);
     rig.fake.send_short(5);
     rig.fake.send_garbage(7);
-    let status = status_until(&statuses, Duration::from_secs(5), "with the losses", |s| {
+    let status = status_until(statuses, Duration::from_secs(5), "with the losses", |s| {
         s.lost >= 37 && s.rejected >= 12
     });
     assert_eq!(status.lost, rig.fake.stats().dropped, "{status:?}");
     assert_eq!((status.lost, status.rejected, status.out_of_order), (37, 12, 0), "{status:?}");
     while wrenches.receive().unwrap().is_some() {}
-    next_wrench(&wrenches, Duration::from_secs(1));
+    next_wrench(wrenches, Duration::from_secs(1));
 
     // A status fault: flagged on the very record, and the heartbeat says so at once.
     while beats.receive().unwrap().is_some() {}
     rig.fake.set_status(0x8000_0000);
     let faulty = loop {
-        let w = next_wrench(&wrenches, Duration::from_secs(2));
+        let w = next_wrench(wrenches, Duration::from_secs(2));
         if w.sensor_status != 0 {
             break w;
         }
     };
     assert_ne!(faulty.sensor_flags & sensor_flags::FAULT, 0);
-    let beat = wait_heartbeat(&beats, pid, Duration::from_secs(2), "degraded", |b| {
+    let beat = wait_heartbeat(beats, pid, Duration::from_secs(2), "degraded", |b| {
         b.state() == Some(ServiceState::Degraded)
     });
     assert!(beat.fault.as_str().contains("0x80000000"), "{}", beat.fault.as_str());
@@ -263,16 +286,16 @@ fn losses_junk_status_faults_and_silence_are_counted_and_reported_and_streaming_
     println!("status fault reported {report_ms:.3} ms after its record arrived");
     assert!(report_ms < 3.0, "status fault reported after {report_ms} ms");
     rig.fake.set_status(0);
-    wait_heartbeat(&beats, pid, Duration::from_secs(2), "ready again", |b| {
+    wait_heartbeat(beats, pid, Duration::from_secs(2), "ready again", |b| {
         b.state() == Some(ServiceState::Ready)
     });
 
     // Silence (the box reboots): reported 3 ms after the last record, streaming asked for again
     // and re-established.
-    let silences_before = latest_status(&statuses, Duration::from_secs(2)).silences;
+    let silences_before = latest_status(statuses, Duration::from_secs(2)).silences;
     let rebooted_ns = sandcell_ipc::runtime::mono_now_ns();
     rig.fake.reboot(Duration::from_millis(400));
-    let beat = wait_heartbeat(&beats, pid, Duration::from_secs(2), "silent", |b| {
+    let beat = wait_heartbeat(beats, pid, Duration::from_secs(2), "silent", |b| {
         b.stamp.publish_mono_ns > rebooted_ns
             && b.state() == Some(ServiceState::Degraded)
             && b.fault.as_str().contains("no record")
@@ -292,14 +315,14 @@ fn losses_junk_status_faults_and_silence_are_counted_and_reported_and_streaming_
     // On this shared VM a stall of the driver can add a few ms; the rule itself (noticed at the
     // limit) is unit-tested in link.rs.
     assert!(silent_ms < 20.0, "silence reported after {silent_ms} ms");
-    let back = wait_heartbeat(&beats, pid, Duration::from_secs(5), "streaming again", |b| {
+    let back = wait_heartbeat(beats, pid, Duration::from_secs(5), "streaming again", |b| {
         b.state() == Some(ServiceState::Ready)
     });
     assert!(back.fault.as_str().is_empty());
-    let after = next_wrench(&wrenches, Duration::from_secs(1));
+    let after = next_wrench(wrenches, Duration::from_secs(1));
     assert!(after.sensor_sequence > last.sensor_sequence);
     // (A stall of this shared machine can add a silence of its own.)
-    let status = status_until(&statuses, Duration::from_secs(2), "streaming again", |s| {
+    let status = status_until(statuses, Duration::from_secs(2), "streaming again", |s| {
         s.silences > silences_before && s.silent == 0
     });
     assert!(status.start_requests >= 2 && rig.fake.stats().starts >= 2, "{status:?}");
@@ -313,7 +336,6 @@ fn losses_junk_status_faults_and_silence_are_counted_and_reported_and_streaming_
     let line: serde_json::Value = serde_json::from_slice(&echo.stdout).expect("one JSON line");
     assert_eq!(line["lost"], 37, "{line}");
     assert_eq!(line["rejected"], 12, "{line}");
-    drop((beats, wrenches, statuses, node));
     rig.finish();
 }
 
@@ -322,10 +344,10 @@ fn without_a_sensor_the_driver_waits_and_a_bias_fails_with_the_reason() {
     let domain = TestDomain::new("ftnone");
     // A port nobody serves.
     let unused = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap();
-    let mut driver =
-        spawn(&domain, "netft", &["service", "netft", "--address", &unused.to_string()]);
     let node = create_node("test", domain.domain()).unwrap();
     let beats = HEARTBEAT.receiver(&node, 64).unwrap();
+    let mut driver =
+        spawn(&domain, "netft", &["service", "netft", "--address", &unused.to_string()]);
     let beat = wait_heartbeat(&beats, driver.pid(), Duration::from_secs(20), "any", |_| true);
     assert_eq!(beat.state(), Some(ServiceState::Starting), "not ready without a record");
     let client = SENSOR_COMMAND.client(&node).unwrap();

@@ -140,6 +140,12 @@ fn drive(rt: &mut Runtime, socket: &UdpSocket, config: &NetFtConfig) -> anyhow::
                 log_change(change, &address);
             }
             if link.streaming() {
+                // The first record makes the driver ready; a fault (a status word, a silence)
+                // degrades it from there. `set_fault(None)` alone only ends a degradation, so
+                // without this the driver would stay `starting` until its first silence.
+                if rt.heartbeat.state() == ServiceState::Starting {
+                    rt.heartbeat.set_state(ServiceState::Ready);
+                }
                 rt.heartbeat.set_fault(link.fault(&address, now).as_deref());
             }
             // A change is reported at once, not at the next periodic heartbeat.
