@@ -273,8 +273,9 @@ fn icp_rows(smoke: bool, dir: &Path) {
 fn main() {
     let smoke = std::env::args().any(|a| a == "--smoke");
     let dir = work_dir();
-    let table =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real/table_scene_lms400.pcd");
+    // PCL's table scene, from the point-cloud crate's test data (origin and licence there).
+    let table = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("services/pointcloud/tests/data/table_scene_lms400.pcd");
     println!(
         "| filter | points in | kept | PCL ms (best of {SOR_RUNS}) | ours ms (best of {SOR_RUNS}) | PCL / ours | outputs |"
     );

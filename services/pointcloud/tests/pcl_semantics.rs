@@ -7,21 +7,19 @@ use std::path::{Path, PathBuf};
 use sandcell_pointcloud::pcd::read_pcd;
 use sandcell_pointcloud::sor::{SorParams, statistical_outlier_removal};
 
-fn shared(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/real").join(path)
+/// A file of this crate's test data (`tests/data/`, its origin and licence in the README there).
+fn data(file: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(file)
 }
 
 fn pcl_removed() -> Vec<usize> {
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/table_scene_sor_k50_removed.txt"),
-    )
-    .unwrap();
+    let text = std::fs::read_to_string(data("table_scene_sor_k50_removed.txt")).unwrap();
     text.lines().filter(|l| !l.starts_with('#')).map(|l| l.parse().unwrap()).collect()
 }
 
 #[test]
 fn sor_on_table_scene_keeps_exactly_pcl_s_451410_points() {
-    let cloud = read_pcd(&shared("table_scene_lms400.pcd")).expect("the shared table scene");
+    let cloud = read_pcd(&data("table_scene_lms400.pcd")).expect("PCL's table scene");
     assert_eq!(cloud.len(), 460_400);
     let kept = statistical_outlier_removal(&cloud, &SorParams { k: 50, std_mul: 1.0 }).unwrap();
     assert_eq!(kept.len(), 451_410);
@@ -43,7 +41,7 @@ fn sor_agrees_with_a_live_pcl_run_where_pcl_tools_is_installed() {
         println!("pcl_outlier_removal not installed; the checked-in reference covers this");
         return;
     };
-    let input = shared("bun0.pcd");
+    let input = data("bun0.pcd");
     let out = std::env::temp_dir().join(format!("sandcell-sor-{}.pcd", std::process::id()));
     let status = std::process::Command::new(tool)
         .arg(&input)
