@@ -117,7 +117,7 @@ fn wait_heartbeat(
     pid: u32,
     timeout: Duration,
     what: &str,
-    done: impl Fn(&Heartbeat) -> bool,
+    mut done: impl FnMut(&Heartbeat) -> bool,
 ) -> Heartbeat {
     let deadline = Instant::now() + timeout;
     loop {
@@ -211,9 +211,8 @@ fn ten_thousand_samples_are_published_scaled_into_the_tool_frame_and_biased_on_r
         previous = Some(w);
     }
     // The status is published every 100 ms: wait for the one that counts them all.
-    let status = status_until(statuses, Duration::from_secs(2), "counting 10,000", |s| {
-        s.received >= 10_000
-    });
+    let status =
+        status_until(statuses, Duration::from_secs(2), "counting 10,000", |s| s.received >= 10_000);
     assert_eq!((status.lost, status.rejected, status.out_of_order), (0, 0, 0), "{status:?}");
 
     // Bias: the reply comes once the records are averaged; from then on every sample is the
@@ -278,13 +277,21 @@ fn losses_junk_status_faults_and_silence_are_counted_and_reported_and_streaming_
         }
     };
     assert_ne!(faulty.sensor_flags & sensor_flags::FAULT, 0);
-    let beat = wait_heartbeat(beats, pid, Duration::from_secs(2), "degraded", |b| {
-        b.state() == Some(ServiceState::Degraded)
+    // (A stall of the machine can degrade the driver by a silence of its own meanwhile.)
+    let beat = wait_heartbeat(beats, pid, Duration::from_secs(2), "with the status fault", |b| {
+        b.state() == Some(ServiceState::Degraded) && b.fault.as_str().contains("0x80000000")
     });
-    assert!(beat.fault.as_str().contains("0x80000000"), "{}", beat.fault.as_str());
     let report_ms = (beat.stamp.publish_mono_ns as f64 - faulty.stamp.cell_time_ns as f64) * 1e-6;
     println!("status fault reported {report_ms:.3} ms after its record arrived");
-    assert!(report_ms < 3.0, "status fault reported after {report_ms} ms");
+    // At once: in the loop round that took the record, before the driver takes the next one (a
+    // periodic heartbeat could come 100 records later). The order is the check, not the time: a
+    // stall of the machine can delay the round itself by milliseconds.
+    let next = next_wrench(wrenches, Duration::from_secs(2));
+    assert!(next.sensor_sequence > faulty.sensor_sequence, "{next:?} after {faulty:?}");
+    assert!(
+        beat.stamp.publish_mono_ns < next.stamp.cell_time_ns,
+        "the status fault was reported after the driver took the next record"
+    );
     rig.fake.set_status(0);
     wait_heartbeat(beats, pid, Duration::from_secs(2), "ready again", |b| {
         b.state() == Some(ServiceState::Ready)
@@ -295,10 +302,16 @@ fn losses_junk_status_faults_and_silence_are_counted_and_reported_and_streaming_
     let silences_before = latest_status(statuses, Duration::from_secs(2)).silences;
     let rebooted_ns = sandcell_ipc::runtime::mono_now_ns();
     rig.fake.reboot(Duration::from_millis(400));
+    // The loop times (`cell_time_ns`) of the driver's other heartbeats since the reboot.
+    let mut others = Vec::new();
     let beat = wait_heartbeat(beats, pid, Duration::from_secs(2), "silent", |b| {
-        b.stamp.publish_mono_ns > rebooted_ns
+        let silent = b.stamp.publish_mono_ns > rebooted_ns
             && b.state() == Some(ServiceState::Degraded)
-            && b.fault.as_str().contains("no record")
+            && b.fault.as_str().contains("no record");
+        if !silent && b.stamp.publish_mono_ns > rebooted_ns {
+            others.push(b.stamp.cell_time_ns);
+        }
+        silent
     });
     // The newest record before the report (the receiver holds the last 1024).
     let mut last: Option<WrenchSample> = None;
@@ -312,9 +325,15 @@ fn losses_junk_status_faults_and_silence_are_counted_and_reported_and_streaming_
     let silent_ms = (beat.stamp.publish_mono_ns as f64 - last.stamp.cell_time_ns as f64) * 1e-6;
     println!("silence reported {silent_ms:.3} ms after the last record");
     assert!(silent_ms >= 3.0, "the limit is 3 ms: {silent_ms}");
-    // On this shared VM a stall of the driver can add a few ms; the rule itself (noticed at the
-    // limit) is unit-tested in link.rs.
-    assert!(silent_ms < 20.0, "silence reported after {silent_ms} ms");
+    // Noticed in the first loop round past the limit: no heartbeat of a round at or past it
+    // says anything else. (How late that round runs depends on the machine's load; the rule
+    // itself is unit-tested in link.rs.)
+    let limit_ns = last.stamp.cell_time_ns + 3_000_000;
+    assert!(
+        others.iter().all(|&round_ns| round_ns < limit_ns),
+        "a heartbeat of a loop round past the silence limit did not report it: {:?} ms past",
+        others.iter().map(|&t| (t as f64 - limit_ns as f64) * 1e-6).collect::<Vec<_>>()
+    );
     let back = wait_heartbeat(beats, pid, Duration::from_secs(5), "streaming again", |b| {
         b.state() == Some(ServiceState::Ready)
     });
