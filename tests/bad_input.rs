@@ -124,8 +124,9 @@ fn a_running_modeler_refuses_empty_and_non_finite_views_and_then_builds_from_goo
         for (i, (what, points)) in bad_views.iter().enumerate() {
             let set = i as u64 + 1;
             assert!(call(ModelerOp::BeginScanSet, set, 1).status.is_ok());
-            clouds.send_from_slice(header(set, 0, 1), points).unwrap();
-            std::thread::sleep(Duration::from_millis(200));
+            // The build may follow the view at once: the modeler takes the samples published
+            // before a request before it answers the request.
+            common::send_view(&mut clouds, &client, header(set, 0, 1), points);
             let reply = call(ModelerOp::Build, set, 1);
             assert_eq!(reply.status.code(), Some(ReplyCode::Failed), "{what}: {:?}", reply.status);
             let message = reply.status.message.as_str();
@@ -150,8 +151,7 @@ fn a_running_modeler_refuses_empty_and_non_finite_views_and_then_builds_from_goo
                 .collect();
             let header =
                 CloudHeader { q_at_capture: view.q, ..header(set, v as u32, views.len() as u32) };
-            clouds.send_from_slice(header, &points).unwrap();
-            std::thread::sleep(Duration::from_millis(80));
+            common::send_view(&mut clouds, &client, header, &points);
         }
         let built = call(ModelerOp::Build, set, views.len() as u32);
         assert!(built.status.is_ok(), "{:?}", built.status);

@@ -47,7 +47,16 @@ fn hz_measures_the_realtime_joint_state_and_nodes_shows_a_killed_service_dead() 
     let _alone = one_at_a_time();
     let domain = TestDomain::new("scopehz");
     let mut sim = spawn(&domain, "sim", &["service", "sim", "--clock", "realtime"]);
-    std::thread::sleep(Duration::from_millis(500));
+    // Streaming before `hz` starts counting: its first joint state.
+    {
+        let node = sandcell_ipc::runtime::create_node("test", domain.domain()).unwrap();
+        let states = sandcell_ipc::services::JOINT_STATE.receiver(&node, 4).unwrap();
+        let deadline = std::time::Instant::now() + Duration::from_secs(20);
+        while states.receive().unwrap().is_none() {
+            assert!(std::time::Instant::now() < deadline, "no joint state from the simulator");
+            states.wait(Duration::from_millis(20)).unwrap();
+        }
+    }
     let out = stdout_of(&cellscope(
         &domain,
         &["hz", "sandcell/robot/joint_state", "--duration-s", "3", "--window-s", "1", "--json"],

@@ -19,17 +19,11 @@ use sandcell_sim::dynamics::State;
 use sandcell_sim::object::Object;
 use sandcell_sim::world::World;
 
-fn publish_view(
-    clouds: &mut sandcell_ipc::port::SliceSender<CloudHeader, Point>,
-    world: &mut World,
-    q: [f64; 4],
-    header: CloudHeader,
-) {
+/// The simulated scanner's capture at joint angles `q`, with `header` filled in for it.
+fn capture(world: &mut World, q: [f64; 4], header: CloudHeader) -> (CloudHeader, Vec<Point>) {
     world.set_state(State { q: Vector4::from(q), qd: Vector4::zeros() });
     let (points, _) = world.capture(header.cloud_id);
-    let header = CloudHeader { q_at_capture: q, frame: CloudFrame::World.code(), ..header };
-    clouds.send_from_slice(header, &points).unwrap();
-    std::thread::sleep(Duration::from_millis(80));
+    (CloudHeader { q_at_capture: q, frame: CloudFrame::World.code(), ..header }, points)
 }
 
 #[test]
@@ -76,7 +70,8 @@ fn the_modeler_and_inspector_processes_turn_scans_into_a_model_and_verdicts() {
                 face_id: -1,
                 ..CloudHeader::default()
             };
-            publish_view(&mut clouds, &mut world, *q, header);
+            let (header, points) = capture(&mut world, *q, header);
+            common::send_view(&mut clouds, &modeler_client, header, &points);
         }
         let built = call(ModelerOp::Build, 1, 9);
         assert!(built.status.is_ok(), "{:?}", built.status);
@@ -101,13 +96,19 @@ fn the_modeler_and_inspector_processes_turn_scans_into_a_model_and_verdicts() {
             face_id: face as i32,
             ..CloudHeader::default()
         };
-        publish_view(&mut clouds, &mut world, [0.0; 4], inspect_header(100));
-        publish_view(&mut clouds, &mut world, [0.0; 4], inspect_header(101));
+        // Three inspection clouds fit the inspector's buffer of four, and a request naming a
+        // cloud is taken after the clouds published before it.
+        let mut publish = |world: &mut World, header: CloudHeader| {
+            let (header, points) = capture(world, [0.0; 4], header);
+            clouds.send_from_slice(header, &points).unwrap();
+        };
+        publish(&mut world, inspect_header(100));
+        publish(&mut world, inspect_header(101));
         let truth = world.object().faces.iter().position(|f| f.name == "side -x").unwrap();
         for cell in &mut world.coat_mut().face_mut(truth).unwrap().cells {
             cell.thickness_m = 0.0;
         }
-        publish_view(&mut clouds, &mut world, [0.0; 4], inspect_header(102));
+        publish(&mut world, inspect_header(102));
         let ask = |after: u64| InspectorRequest {
             request_id: after,
             model_id: model.model_id,

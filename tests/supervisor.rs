@@ -304,7 +304,7 @@ fn a_batch_on_scans_replayed_from_files_by_config_or_by_a_runtime_swap_judges_ev
 
 #[test]
 fn the_sensor_is_swapped_to_a_net_ft_and_back_while_the_cell_is_paused() {
-    use sandcell_ipc::msg::{SensorStatus, WrenchSample};
+    use sandcell_ipc::msg::SensorStatus;
     use sandcell_ipc::services::{SENSOR_STATUS, WRENCH};
     let fake =
         sandcell_netft::fake::FakeNetFt::start("127.0.0.1:0".parse().unwrap(), 1000).unwrap();
@@ -332,29 +332,28 @@ fn the_sensor_is_swapped_to_a_net_ft_and_back_while_the_cell_is_paused() {
     let node = sandcell_ipc::runtime::create_node("test", domain.domain()).unwrap();
     let wrenches = WRENCH.receiver(&node, 64).unwrap();
     let statuses = SENSOR_STATUS.receiver(&node, 4).unwrap();
-    let newest_wrench = || {
+    // The first wrench published after `after_ns` (the receiver holds the last 64).
+    let wrench_after = |after_ns: u64| {
         let deadline = Instant::now() + Duration::from_secs(5);
         loop {
-            let mut newest: Option<WrenchSample> = None;
             while let Some(sample) = wrenches.receive().unwrap() {
-                newest = Some(*sample.payload());
-            }
-            if let Some(w) = newest {
-                return w;
+                if sample.payload().stamp.publish_mono_ns > after_ns {
+                    return *sample.payload();
+                }
             }
             assert!(Instant::now() < deadline, "no wrench");
-            std::thread::sleep(Duration::from_millis(20));
+            wrenches.wait(Duration::from_millis(20)).unwrap();
         }
     };
     // The simulator's sensor: biased, never a status word, its tick as the sequence.
-    assert_eq!(newest_wrench().sensor_status, 0);
+    assert_eq!(wrench_after(0).sensor_status, 0);
 
     let (ok, text) = cell_command(&domain, &config, &["swap", "sensor", "netft"]);
     assert!(ok && text.contains("now served by netft"), "{text}");
     assert!(fake.stats().streaming, "the driver asked the device to stream");
-    std::thread::sleep(Duration::from_millis(200));
-    while wrenches.receive().unwrap().is_some() {}
-    let w = newest_wrench();
+    // The simulator stopped serving the sensor before the driver started, and the swap was
+    // answered once the driver was ready: every wrench since is the driver's.
+    let w = wrench_after(sandcell_ipc::runtime::mono_now_ns());
     let counts = sandcell_netft::fake::FakeNetFt::counts(w.sensor_sequence as u32);
     assert!(
         (w.force[2] - f64::from(counts[2]) / 1e6).abs() < 1e-9,
@@ -373,9 +372,7 @@ fn the_sensor_is_swapped_to_a_net_ft_and_back_while_the_cell_is_paused() {
     let (ok, text) = cell_command(&domain, &config, &["swap", "sensor", "sim"]);
     assert!(ok && text.contains("now served by sim"), "{text}");
     assert!(!fake.stats().streaming, "the driver stopped the stream");
-    std::thread::sleep(Duration::from_millis(200));
-    while wrenches.receive().unwrap().is_some() {}
-    let w = newest_wrench();
+    let w = wrench_after(sandcell_ipc::runtime::mono_now_ns());
     assert_ne!(
         w.force[2],
         f64::from(sandcell_netft::fake::FakeNetFt::counts(w.sensor_sequence as u32)[2]) / 1e6,

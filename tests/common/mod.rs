@@ -78,8 +78,14 @@ impl Proc {
         loop {
             lines.extend(self.lines.try_iter());
             if let Some(status) = self.child.try_wait().expect("try_wait") {
-                std::thread::sleep(Duration::from_millis(100));
-                lines.extend(self.lines.try_iter());
+                // The rest of what it printed: the reader thread ends at the end of its output.
+                let until = std::time::Instant::now() + Duration::from_secs(2);
+                while let Ok(line) = self
+                    .lines
+                    .recv_timeout(until.saturating_duration_since(std::time::Instant::now()))
+                {
+                    lines.push(line);
+                }
                 let tail = lines[lines.len().saturating_sub(40)..].join("\n");
                 assert!(
                     status.success(),
@@ -170,6 +176,40 @@ pub fn modeler_call(
         view_count,
     };
     client.call(request, Duration::from_secs(120)).unwrap()
+}
+
+/// Publishes one view of a scan set to the modeler and, unless it is the set's last, waits until
+/// the modeler has taken it: a build of the set then lacks only the views after it. (The
+/// modeler's cloud buffer holds four samples: views published faster than it takes them would
+/// push each other out. It answers a request only after taking the samples published before it,
+/// so after the last view the build itself can follow at once.) Views go in index order.
+pub fn send_view(
+    clouds: &mut sandcell_ipc::port::SliceSender<
+        sandcell_ipc::msg::CloudHeader,
+        sandcell_ipc::msg::Point,
+    >,
+    modeler: &sandcell_ipc::port::Client<
+        sandcell_ipc::msg::ModelerRequest,
+        sandcell_ipc::msg::ModelerReply,
+    >,
+    header: sandcell_ipc::msg::CloudHeader,
+    points: &[sandcell_ipc::msg::Point],
+) {
+    clouds.send_from_slice(header, points).unwrap();
+    let (view, count) = (header.view_index, header.view_count);
+    if view + 1 >= count {
+        return;
+    }
+    let reply =
+        modeler_call(modeler, sandcell_ipc::msg::ModelerOp::Build, header.scan_set_id, count);
+    let missing: Vec<u32> = (view + 1..count).collect();
+    let message = reply.status.message.as_str();
+    assert!(
+        reply.status.code() == Some(ReplyCode::OutOfOrder)
+            && message.contains(&format!("lacks views {missing:?}")),
+        "the modeler after view {view} of scan set {}: {message}",
+        header.scan_set_id
+    );
 }
 
 /// Disk blocks actually used by the domain's shared-memory files, bytes (tmpfs allocates a page
@@ -378,12 +418,22 @@ pub fn sand_one_face(
                 finals.push(execute(request_id, published.first_segment_id + k));
             }
         }
-        // The controller's newest heartbeat (sent every 100 ms).
-        std::thread::sleep(Duration::from_millis(250));
-        while let Some(sample) = health.receive().unwrap() {
-            if sample.payload().service.as_str() == "controller" {
-                controller_health = Some(*sample.payload());
+        // The controller's first heartbeat sent after the last segment ended (one comes every
+        // 100 ms), which counts every tick of the segments.
+        let done_ns = sandcell_ipc::runtime::mono_now_ns();
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        loop {
+            while let Some(sample) = health.receive().unwrap() {
+                let beat = *sample.payload();
+                if beat.service.as_str() == "controller" && beat.stamp.publish_mono_ns > done_ns {
+                    controller_health = Some(beat);
+                    break;
+                }
             }
+            if controller_health.is_some() || std::time::Instant::now() >= deadline {
+                break;
+            }
+            health.wait(Duration::from_millis(20)).unwrap();
         }
     }
     for process in [&mut controller, &mut planner, &mut sim] {
