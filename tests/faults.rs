@@ -14,8 +14,8 @@ mod common;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Debug;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use common::cell::{CellDir, alive, faces_done};
@@ -138,8 +138,11 @@ impl StreamLog {
     }
 }
 
-/// Reads the 1 kHz streams in a thread of its own until `stop`; what it saw of each.
-fn watch_streams(domain: Domain, stop: Arc<AtomicBool>) -> BTreeMap<&'static str, StreamLog> {
+/// What a reader saw of each 1 kHz stream so far.
+type StreamLogs = Arc<Mutex<BTreeMap<&'static str, StreamLog>>>;
+
+/// Reads the 1 kHz streams until `stop`, keeping what it saw of each in `logs`.
+fn watch_streams(domain: Domain, stop: Arc<AtomicBool>, logs: StreamLogs) {
     fn drain<T: Debug + Copy + ZeroCopySend + Stamped>(
         receiver: &Receiver<T>,
         log: &mut StreamLog,
@@ -159,24 +162,48 @@ fn watch_streams(domain: Domain, stop: Arc<AtomicBool>) -> BTreeMap<&'static str
     let wrench = open(&node, &WRENCH);
     let command = open(&node, &JOINT_COMMAND);
     let status = open(&node, &CONTROLLER_STATUS);
-    let mut logs: BTreeMap<&'static str, StreamLog> = BTreeMap::new();
     while !stop.load(Ordering::Relaxed) {
-        drain(&joint_state, logs.entry("joint_state").or_default());
-        drain(&wrench, logs.entry("wrench").or_default());
-        drain(&command, logs.entry("joint_command").or_default());
-        drain(&status, logs.entry("controller_status").or_default());
+        {
+            let mut logs = logs.lock().unwrap_or_else(|e| e.into_inner());
+            drain(&joint_state, logs.entry("joint_state").or_default());
+            drain(&wrench, logs.entry("wrench").or_default());
+            drain(&command, logs.entry("joint_command").or_default());
+            drain(&status, logs.entry("controller_status").or_default());
+        }
         std::thread::sleep(Duration::from_millis(1));
     }
-    logs
 }
 
-/// [`watch_streams`] in a thread of its own: the flag that stops it and its handle.
-fn start_watching(
-    domain: &TestDomain,
-) -> (Arc<AtomicBool>, std::thread::JoinHandle<BTreeMap<&'static str, StreamLog>>) {
-    let stop = Arc::new(AtomicBool::new(false));
-    let (domain, flag) = (domain.domain().clone(), Arc::clone(&stop));
-    (stop, std::thread::spawn(move || watch_streams(domain, flag)))
+/// [`watch_streams`] in a thread of its own.
+struct Watcher {
+    stop: Arc<AtomicBool>,
+    logs: StreamLogs,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl Watcher {
+    fn start(domain: &TestDomain) -> Watcher {
+        let stop = Arc::new(AtomicBool::new(false));
+        let logs = StreamLogs::default();
+        let thread = {
+            let (domain, stop, logs) = (domain.domain().clone(), Arc::clone(&stop), logs.clone());
+            std::thread::spawn(move || watch_streams(domain, stop, logs))
+        };
+        Watcher { stop, logs, thread }
+    }
+
+    /// What it has seen of `stream` so far.
+    fn seen(&self, stream: &str) -> StreamLog {
+        let logs = self.logs.lock().unwrap_or_else(|e| e.into_inner());
+        logs.get(stream).cloned().unwrap_or_default()
+    }
+
+    /// Stops it: what it saw of each stream.
+    fn finish(self) -> BTreeMap<&'static str, StreamLog> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.join().unwrap();
+        std::mem::take(&mut *self.logs.lock().unwrap_or_else(|e| e.into_inner()))
+    }
 }
 
 /// The newest cell state, waiting up to `timeout` for one.
@@ -211,6 +238,21 @@ fn signal(pid: u32, signal: libc::c_int) {
     assert_eq!(unsafe { libc::kill(pid as libc::pid_t, signal) }, 0, "signal {signal} to {pid}");
 }
 
+/// Waits until the stream reader has seen wrenches of the force-sensor driver started after
+/// `restarts` restarts (a new driver's sequence numbers start again, which the reader counts).
+fn streaming_since(watcher: &Watcher, restarts: u64) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let wrench = watcher.seen("wrench");
+        assert!(wrench.restarts <= restarts, "more restarts of the wrench stream: {wrench:?}");
+        if wrench.samples > 0 && wrench.restarts == restarts {
+            return;
+        }
+        assert!(Instant::now() < deadline, "no wrench of the running driver: {wrench:?}");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 #[test]
 fn a_batch_survives_a_seeded_schedule_of_killed_hung_and_restarted_processes() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -232,7 +274,7 @@ fn a_batch_survives_a_seeded_schedule_of_killed_hung_and_restarted_processes() {
     let domain = TestDomain::new("faults");
     let cell = CellDir::new("faults");
     let config = cell.config();
-    let (stop, watcher) = start_watching(&domain);
+    let watcher = Watcher::start(&domain);
     let node = create_node("fault-injector", domain.domain()).unwrap();
     let states = CELL_STATE.receiver(&node, 16).unwrap();
     let mut last = None;
@@ -317,8 +359,7 @@ fn a_batch_survives_a_seeded_schedule_of_killed_hung_and_restarted_processes() {
         assert!(Instant::now() < deadline, "the batch did not end");
     }
     supervisor.wait_success(Duration::from_secs(60));
-    stop.store(true, Ordering::Relaxed);
-    let streams = watcher.join().unwrap();
+    let streams = watcher.finish();
     drop(states);
     drop(node);
 
@@ -437,7 +478,7 @@ fn killed_and_hung_drivers_are_restarted_and_their_streams_resume() {
     let config = cell.config();
     assert!(std::fs::read_to_string(&config).unwrap().contains("scanner-files"));
 
-    let (stop, watcher) = start_watching(&domain);
+    let watcher = Watcher::start(&domain);
     let node = create_node("fault-injector", domain.domain()).unwrap();
     let states = CELL_STATE.receiver(&node, 16).unwrap();
     let sensor_status = SENSOR_STATUS.receiver(&node, 16).unwrap();
@@ -459,9 +500,15 @@ fn killed_and_hung_drivers_are_restarted_and_their_streams_resume() {
         }
     }
     let faults = [("sensor", libc::SIGKILL), ("sensor", libc::SIGSTOP), ("scanner", libc::SIGKILL)];
+    let mut sensor_faults = 0;
     for (victim, sig) in faults {
-        // Streaming before each fault.
-        std::thread::sleep(Duration::from_millis(500));
+        // Streaming before each fault: the stream reader has seen the running driver's wrenches
+        // (a reader may never get the samples of a publisher that is gone), so each restart of
+        // the driver shows in the stream.
+        streaming_since(&watcher, sensor_faults);
+        if victim == "sensor" {
+            sensor_faults += 1;
+        }
         let pid = pid_of(&last.unwrap(), victim);
         signal(pid, sig);
         println!("signal {sig} to {victim} (pid {pid})");
@@ -484,8 +531,8 @@ fn killed_and_hung_drivers_are_restarted_and_their_streams_resume() {
         }
         assert!(!alive(pid), "{victim} (pid {pid}) outlived its fault");
     }
-    // The restarted driver streams again: a fresh status from it.
-    std::thread::sleep(Duration::from_millis(500));
+    // The restarted driver streams again: its wrenches, and a fresh status from it.
+    streaming_since(&watcher, sensor_faults);
     while sensor_status.receive().unwrap().is_some() {}
     let deadline = Instant::now() + Duration::from_secs(5);
     let status = loop {
@@ -497,7 +544,7 @@ fn killed_and_hung_drivers_are_restarted_and_their_streams_resume() {
             "no status from the restarted driver: {:?}",
             fake.stats()
         );
-        std::thread::sleep(Duration::from_millis(20));
+        sensor_status.wait(Duration::from_millis(20)).unwrap();
     };
     assert!(status.received > 0, "{status:?}");
     assert!(fake.stats().streaming);
@@ -505,8 +552,7 @@ fn killed_and_hung_drivers_are_restarted_and_their_streams_resume() {
     let (ok, text) = common::cell::cell_command(&domain, &config, &["abort"]);
     assert!(ok, "{text}");
     let _ = supervisor.wait_exit(Duration::from_secs(60));
-    stop.store(true, Ordering::Relaxed);
-    let streams = watcher.join().unwrap();
+    let streams = watcher.finish();
     drop((states, sensor_status, node));
 
     let incidents: Vec<(String, String)> = cell
