@@ -691,7 +691,10 @@ mod tests {
                 // Never a safe stop where the robot is idle; every redo goes to a working state.
                 match r {
                     SafeStopThen(then) | RedoFrom(then) => assert!(is_working(then)),
-                    Retry => assert!(is_working(*state), "{state:?} {role:?}"),
+                    // A retried step may end a running segment first: never in contact.
+                    Retry => {
+                        assert!(is_working(*state) && !in_contact(*state), "{state:?} {role:?}")
+                    }
                     Continue => {}
                 }
                 if !is_working(*state) {

@@ -346,7 +346,16 @@ impl Cell {
                     self.incident(&service, &what)?;
                 }
                 match recovery {
-                    Recovery::Continue | Recovery::Retry => {}
+                    Recovery::Continue => {}
+                    // The step is done again from the measured pose: a segment it was running
+                    // (a move to the scan station while the inspector hung, say) is ended
+                    // first, or the controller would refuse the new one as busy. Retried
+                    // steps are never in contact.
+                    Recovery::Retry => {
+                        if robot_moves(state) {
+                            self.hold_robot();
+                        }
+                    }
                     Recovery::RedoFrom(then) => {
                         self.apply(Event::SafeStop { reason: what, then })?;
                         self.job.rewind_to(then);
