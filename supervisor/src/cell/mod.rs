@@ -81,6 +81,8 @@ struct ObjectWork {
     segments: Vec<u64>,
     /// The cloud scanned before sanding, per face.
     before: BTreeMap<u32, u64>,
+    /// The cloud scanned after sanding, per face: (attempt, cloud).
+    after: BTreeMap<u32, (u32, u64)>,
     /// Generation of the planner the plan is held by.
     planner_generation: u64,
     started_wall: Option<Instant>,

@@ -44,6 +44,7 @@ impl Cell {
             self.record(Record::ObjectStarted { object })?;
         }
         self.work.before.clear();
+        self.work.after.clear();
         self.device(Role::Robot, DeviceOp::MountObject, object)?;
         self.device(Role::Robot, DeviceOp::Release, 0)?;
         self.bias_sensor()?;
@@ -185,6 +186,8 @@ impl Cell {
     pub(super) fn transition(&mut self) -> StepResult<Event> {
         let face = self.current_face();
         let c = self.job.cursor();
+        // The face is sanded (again): an after-scan taken before is stale.
+        self.work.after.remove(&face);
         if !self.work.before.contains_key(&face) {
             let face_ref = self.face_ref(face);
             self.emit(report::Event::FaceScanned {
@@ -242,8 +245,18 @@ impl Cell {
     pub(super) fn inspect(&mut self) -> StepResult<Event> {
         let face = self.current_face();
         let c = self.job.cursor();
-        self.go_to_scan_station(face)?;
-        let (after, _) = self.capture(CloudPurpose::Inspect, 0, 1, face as i32)?;
+        // A retried inspection (the inspector died or hung) judges the scans it was asked
+        // about: a second after-scan would push the before-scan out of the scanner's history
+        // of two, and a restarted inspector could not get it any more.
+        let after = match self.work.after.get(&face) {
+            Some(&(attempt, cloud)) if attempt == c.attempt => cloud,
+            _ => {
+                self.go_to_scan_station(face)?;
+                let (cloud, _) = self.capture(CloudPurpose::Inspect, 0, 1, face as i32)?;
+                self.work.after.insert(face, (c.attempt, cloud));
+                cloud
+            }
+        };
         let before = self.work.before.get(&face).copied().unwrap_or(0);
         let request_id = self.request_id();
         let q = self.config.quality;
