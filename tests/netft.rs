@@ -1,6 +1,7 @@
 //! The Net F/T driver as a process against the fake Net F/T on loopback: scaling and the tool
 //! transform on 10,000 samples, bias, losses and junk counted exactly, status faults and
-//! silence reported at once, streaming re-established, the stream stopped on shutdown.
+//! silence reported at once, streaming re-established, the stream stopped on shutdown; a sensor
+//! one driver drives refused to a second driver and to a cell.
 
 mod common;
 
@@ -382,6 +383,49 @@ fn without_a_sensor_the_driver_waits_and_a_bias_fails_with_the_reason() {
     drop((beats, client, node));
     stop(&mut driver);
     assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
+}
+
+#[test]
+fn a_sensor_another_driver_drives_is_refused_to_a_second_driver_and_to_a_cell() {
+    let rig = Rig::start("ftowned");
+    wait_ready(&rig.ports.beats, rig.driver.pid());
+    let owner = format!("already driven by pid {} (", rig.driver.pid());
+    let starts = rig.fake.stats().starts;
+
+    // A second driver of the same sensor, in a domain of its own.
+    let other = TestDomain::new("ftsecond");
+    let config = rig.dir.join("netft.toml");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_sandcell"))
+        .args(["service", "netft", "--config", config.to_str().unwrap()])
+        .envs(other.env())
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains(&owner) && stderr.contains(&rig.fake.addr().to_string()), "{stderr}");
+
+    // A cell whose sensor it is: refused before any of its services starts.
+    let cell_domain = TestDomain::new("ftcell");
+    let cell = common::cell::CellDir::with("ftowned", |text| {
+        text.replace("clock = \"lockstep\"", "clock = \"realtime\"").replace(
+            "[devices.sensor]\nbackend = \"sim\"",
+            &format!(
+                "[devices.sensor]\nbackend = \"netft\"\nnetft = {{ address = \"{}\" }}\n\n\
+                 [services.sensor]\nbuiltin = \"netft\"",
+                rig.fake.addr()
+            ),
+        )
+    });
+    let (ok, text) =
+        common::cell::run_to_end(&cell_domain, &cell.config(), Duration::from_secs(60));
+    assert!(!ok && text.contains("devices.sensor: ") && text.contains(&owner), "{text}");
+    assert!(!cell.0.join("state/logs").exists(), "refused before anything started");
+    assert_eq!(rig.fake.stats().starts, starts, "no one else asked the sensor to stream");
+
+    // The first driver never noticed.
+    let sample = next_wrench(&rig.ports.wrenches, Duration::from_secs(5));
+    assert!(sample.stamp.seq > 0);
+    rig.finish();
 }
 
 #[test]

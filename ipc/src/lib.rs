@@ -9,12 +9,14 @@
 //! - [`port`]: typed ports that open those services the one way they may be opened;
 //! - [`domain`]: isolation of one cell's (or one test's) resources from another's;
 //! - [`runtime`]: what every process shares: node, logging, shutdown, heartbeat, clock,
-//!   real-time scheduling.
+//!   real-time scheduling;
+//! - [`owners`]: which process holds a network endpoint (a device one driver owns).
 //!
-//! The modules form layers, each using only those below it: `msg`, `domain` and `clock` at the
-//! bottom; `services` (plain data about `msg` types); `port` (opens `services` entries, stamps
-//! with `clock`); `runtime` (a process's node and heartbeat, on top of `port`); `nodes` and
-//! `testing`, on `domain` (and in their tests on `runtime`). `tests/import_graph.rs` keeps it so.
+//! The modules form layers, each using only those below it: `msg`, `domain`, `clock` and
+//! `owners` at the bottom; `services` (plain data about `msg` types); `port` (opens `services`
+//! entries, stamps with `clock`); `runtime` (a process's node and heartbeat, on top of `port`);
+//! `nodes` and `testing`, on `domain` (and in their tests on `runtime`). `tests/import_graph.rs`
+//! keeps it so.
 //!
 //! ## A publisher and a subscriber in two processes
 //!
@@ -45,6 +47,7 @@ pub mod clock;
 pub mod domain;
 pub mod msg;
 pub mod nodes;
+pub mod owners;
 pub mod port;
 pub mod runtime;
 pub mod services;

@@ -58,9 +58,21 @@ const MAX_WAIT_NS: u64 = 2_000_000;
 pub fn run(args: NetFtArgs) -> anyhow::Result<()> {
     let config = args.config()?;
     let domain = Domain::from_env_or(sandcell_ipc::domain::DEFAULT_DOMAIN)?;
+    check_sensor_free(&config)?;
     let mut rt = Runtime::start(RuntimeOptions::new("netft", domain))?;
-    let socket = UdpSocket::bind(config.bind).with_context(|| {
-        format!("cannot bind the UDP socket {} (bind in the netft config)", config.bind)
+    let socket = UdpSocket::bind(config.bind).map_err(|error| {
+        let owners = sandcell_ipc::owners::udp_bound_to(config.bind);
+        match owners.first() {
+            Some(owner) => anyhow::anyhow!(
+                "cannot bind the UDP socket {} (bind in the netft config): {owner} holds it; \
+                 stop it, or bind another port",
+                config.bind
+            ),
+            None => anyhow::anyhow!(
+                "cannot bind the UDP socket {} (bind in the netft config): {error}",
+                config.bind
+            ),
+        }
     })?;
     socket.connect(config.address).with_context(|| {
         format!("cannot address the Net F/T at {} (address in the netft config)", config.address)
@@ -74,6 +86,26 @@ pub fn run(args: NetFtArgs) -> anyhow::Result<()> {
     }
     rt.stop();
     result
+}
+
+/// Refuses a sensor another process already drives: a Net F/T streams to whoever asked last,
+/// so two drivers of one sensor would each lose records to the other. The OS tells: the other
+/// driver's UDP socket is connected to the sensor's address. A driver that is ending (killed
+/// with the supervisor that started it, as a new one starts) is given a second to go.
+pub fn check_sensor_free(config: &NetFtConfig) -> anyhow::Result<()> {
+    let deadline = std::time::Instant::now() + Duration::from_secs(1);
+    loop {
+        let owners = sandcell_ipc::owners::udp_connected_to(config.address);
+        let Some(owner) = owners.first() else { return Ok(()) };
+        if std::time::Instant::now() >= deadline {
+            anyhow::bail!(
+                "the Net F/T at {} (address in the netft config) is already driven by {owner}: \
+                 stop that driver first",
+                config.address
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 struct PendingBias {
