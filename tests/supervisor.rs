@@ -1,7 +1,8 @@
 //! `sandcell run` as a user starts it: a whole (quick) batch through every real service, the
 //! operator's commands on the way, the supervisor killed with SIGKILL (no service outlives it)
-//! and started again (it resumes from the journal; every face passes exactly once); bad
-//! configs refused by `sandcell config check` with the key named.
+//! and started again (it resumes from the journal; every face passes exactly once); a second
+//! supervisor of a running cell refused while an unrelated cell runs beside it; bad configs
+//! refused by `sandcell config check` with the key named.
 
 mod common;
 
@@ -59,12 +60,15 @@ fn a_batch_survives_operator_commands_and_a_killed_supervisor_and_every_face_pas
         "every service gone {} ms after the supervisor's SIGKILL",
         killed.elapsed().as_millis()
     );
+    let first_pid = supervisor.pid();
     drop(supervisor);
 
-    // Started again: it resumes the batch from the journal and finishes it.
+    // Started again: the killed supervisor's locks went with it; it resumes the batch from the
+    // journal and finishes it.
     let mut again = spawn(&domain, "supervisor", &["run", "--config", &config]);
     again.wait_success(Duration::from_secs(600));
     let records = cell.journal();
+    assert_eq!(writers(&records), [first_pid, again.pid()], "one writer at a time");
     assert!(records.iter().any(|r| matches!(r, Record::Resumed { object: 0, .. })));
     let done = faces_done(&records);
     let mut faces: Vec<u32> = done.iter().map(|(f, _)| *f).collect();
@@ -94,6 +98,78 @@ fn a_batch_survives_operator_commands_and_a_killed_supervisor_and_every_face_pas
         })
         .collect();
     assert!(sanded.iter().all(|f| (f + 25.0).abs() < 1.0), "{sanded:?}");
+}
+
+/// The pid of every process that opened the journal, in order.
+fn writers(records: &[Record]) -> Vec<u32> {
+    records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Opened { writer, .. } => Some(writer.pid),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Every face of the watch box done once, and passed, in one batch run to its end.
+fn assert_one_batch_every_face_passed_once(records: &[Record]) {
+    let batches = records.iter().filter(|r| matches!(r, Record::BatchStarted { .. })).count();
+    assert_eq!(batches, 1, "one batch: {records:?}");
+    let done = faces_done(records);
+    let mut faces: Vec<u32> = done.iter().map(|(f, _)| *f).collect();
+    faces.sort_unstable();
+    faces.dedup();
+    assert_eq!((faces.len(), done.len()), (13, 13), "every face once: {done:?}");
+    assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
+    assert!(matches!(records.last(), Some(Record::BatchEnded { how, .. }) if how == "done"));
+}
+
+#[test]
+fn a_second_supervisor_of_a_running_cell_is_refused_and_an_unrelated_cell_runs_beside_it() {
+    let domain = TestDomain::new("first");
+    let cell = CellDir::new("first");
+    let config = cell.config();
+    let mut first = spawn(&domain, "supervisor", &["run", "--config", &config]);
+    // Another cell, with a domain and a state folder of its own, at the same time.
+    let beside_domain = TestDomain::new("beside");
+    let beside = CellDir::new("beside");
+    let mut beside_run = spawn(&beside_domain, "beside", &["run", "--config", &beside.config()]);
+    wait_for("a face done", Duration::from_secs(300), || !faces_done(&cell.journal()).is_empty());
+    let refusal_timeout = Duration::from_secs(60);
+
+    // The same config again.
+    let (ok, text) = common::cell::run_to_end(&domain, &config, refusal_timeout);
+    let pid = first.pid();
+    assert!(!ok, "{text}");
+    assert!(
+        text.contains(&format!("cell {:?} is run by pid {pid} since ", domain.name()))
+            && text.contains("`sandcell cell state --config ")
+            && text.trim_end().ends_with("stop it first"),
+        "{text}"
+    );
+    // Another domain, the same state folder (so the same journal).
+    let other_domain = TestDomain::new("samedir");
+    let (ok, text) = common::cell::run_to_end(&other_domain, &config, refusal_timeout);
+    assert!(!ok && text.contains("shares its state folder"), "{text}");
+    assert!(text.contains(&format!("pid {pid} since ")), "{text}");
+    // The same domain, another state folder.
+    let elsewhere = CellDir::new("elsewhere");
+    let (ok, text) = common::cell::run_to_end(&domain, &elsewhere.config(), refusal_timeout);
+    assert!(!ok && text.contains("shares its domain"), "{text}");
+    assert!(
+        !elsewhere.0.join("state/logs").exists()
+            && !elsewhere.0.join("state/journal.jsonl").exists(),
+        "refused before its log or journal was opened"
+    );
+
+    // Neither cell noticed.
+    first.wait_success(Duration::from_secs(600));
+    beside_run.wait_success(Duration::from_secs(600));
+    let records = cell.journal();
+    assert_one_batch_every_face_passed_once(&records);
+    assert_eq!(writers(&records), [pid], "one writer");
+    assert_one_batch_every_face_passed_once(&beside.journal());
+    assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
 }
 
 /// A line of the cell-state text without the heartbeat's age, which changes between two looks.

@@ -204,14 +204,23 @@ impl Domain {
         found
     }
 
-    /// The resources that a process of the domain left behind: [`Domain::resources`] less
-    /// iceoryx2's global management segment (`*.global_mgmt`), a persistent counter that iceoryx2
-    /// keeps for the domain's whole life and never removes. Empty after every process of the
-    /// domain ended cleanly.
+    /// The file a cell's supervisor holds locked (`flock`) for its whole life: one supervisor
+    /// per domain. It lies beside the domain's other records under the iceoryx2 root and stays
+    /// there, unlocked, when its supervisor ends; it holds the last holder's description.
+    pub fn supervisor_lock(&self) -> PathBuf {
+        self.root_dir().join(format!("{}supervisor.lock", self.prefix()))
+    }
+
+    /// The resources that a process of the domain left behind: [`Domain::resources`] less the
+    /// files the domain keeps for its whole life: iceoryx2's global management segment
+    /// (`*.global_mgmt`, a persistent counter iceoryx2 never removes) and the
+    /// [supervisor's lock](Domain::supervisor_lock). Empty after every process of the domain
+    /// ended cleanly.
     pub fn leftovers(&self) -> Vec<PathBuf> {
+        let lock = self.supervisor_lock();
         self.resources()
             .into_iter()
-            .filter(|path| !path.to_string_lossy().ends_with(".global_mgmt"))
+            .filter(|path| !path.to_string_lossy().ends_with(".global_mgmt") && *path != lock)
             .collect()
     }
 

@@ -6,6 +6,9 @@
 //! face's attempts are those it was judged on (an attempt cut short before its inspection is
 //! done again, not counted twice). A line cut short by a crash can only be the last one; it is
 //! ignored with a warning. Any other unreadable line is an error that names it.
+//!
+//! One process writes the journal: each that opens it records itself ([`Record::Opened`]), and
+//! a journal whose last writer still runs is not opened by another.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::{File, OpenOptions};
@@ -14,10 +17,19 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::procfs::ProcessId;
+
 /// One record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "record", rename_all = "snake_case")]
 pub enum Record {
+    /// A process opened the journal to write it (not part of any batch).
+    Opened {
+        /// The writer.
+        writer: ProcessId,
+        /// Wall time, s since the Unix epoch.
+        unix_s: f64,
+    },
     /// A batch begins.
     BatchStarted {
         /// Objects in the batch.
@@ -131,6 +143,13 @@ pub enum Record {
     },
 }
 
+/// The wall time of a record: s since the Unix epoch.
+pub fn now_unix_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
 /// What the journal says of the current batch.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Progress {
@@ -204,6 +223,20 @@ pub enum JournalError {
         /// Why.
         source: std::io::Error,
     },
+    /// Another process that still runs writes the journal.
+    #[error(
+        "journal {path} is written by pid {pid} since {}, which still runs: one journal, one \
+         writer; stop that process first",
+        crate::claim::local_time(*unix_s as i64)
+    )]
+    InUse {
+        /// The file.
+        path: PathBuf,
+        /// The writer's pid.
+        pid: u32,
+        /// When it opened the journal.
+        unix_s: f64,
+    },
     /// A line that is not the last cannot be read.
     #[error(
         "journal {path}, line {line}: {message}; the journal is damaged: move it away to start a \
@@ -227,7 +260,8 @@ pub struct Journal {
 }
 
 impl Journal {
-    /// Opens (or creates) the journal at `path` and reads its current batch.
+    /// Opens (or creates) the journal at `path` for this process to write, and reads its
+    /// current batch. Refused while another process that opened it still runs.
     pub fn open(path: &Path) -> Result<(Self, Progress), JournalError> {
         let io = |source| JournalError::Io { path: path.to_owned(), source };
         if let Some(dir) = path.parent() {
@@ -235,6 +269,7 @@ impl Journal {
         }
         let mut progress = Progress::default();
         let mut valid_len = 0u64;
+        let mut last_writer = None;
         if path.exists() {
             let reader = BufReader::new(File::open(path).map_err(io)?);
             let lines: Vec<String> = reader.lines().collect::<Result<_, _>>().map_err(io)?;
@@ -246,11 +281,14 @@ impl Journal {
                 }
                 match serde_json::from_str::<Record>(line) {
                     Ok(record) => {
-                        if matches!(record, Record::BatchStarted { .. }) {
-                            progress.records.clear();
-                        }
-                        progress.records.push(record);
                         valid_len += line.len() as u64 + 1;
+                        match record {
+                            Record::Opened { writer, unix_s } => {
+                                last_writer = Some((writer, unix_s))
+                            }
+                            Record::BatchStarted { .. } => progress.records = vec![record],
+                            _ => progress.records.push(record),
+                        }
                     }
                     Err(e) if i + 1 == count => {
                         tracing::warn!(
@@ -270,6 +308,13 @@ impl Journal {
                 }
             }
         }
+        let me = ProcessId::this();
+        if let Some((writer, unix_s)) = last_writer
+            && writer.pid != me.pid
+            && writer.alive()
+        {
+            return Err(JournalError::InUse { path: path.to_owned(), pid: writer.pid, unix_s });
+        }
         let file = OpenOptions::new().create(true).append(true).open(path).map_err(io)?;
         // Drop a cut-short last line so that the next record starts on a line of its own.
         if file.metadata().map_err(io)?.len() > valid_len {
@@ -278,7 +323,9 @@ impl Journal {
         if !progress.unfinished() {
             progress.records.clear();
         }
-        Ok((Self { path: path.to_owned(), file }, progress))
+        let mut journal = Self { path: path.to_owned(), file };
+        journal.append(&Record::Opened { writer: me, unix_s: now_unix_s() })?;
+        Ok((journal, progress))
     }
 
     /// Appends `record` and waits until it is on disk.
@@ -499,6 +546,43 @@ mod tests {
         let (_, progress) = Journal::open(&path).unwrap();
         assert_eq!(progress.objects_done(), BTreeSet::from([0]));
         assert_eq!(progress.next_object(2), 1);
+    }
+
+    #[test]
+    fn a_journal_whose_last_writer_runs_is_not_opened_by_another_process() {
+        let d = dir("writer");
+        let path = d.0.join("journal.jsonl");
+        drop(Journal::open(&path).unwrap());
+        // Another process opened it after this one and still runs.
+        let mut other =
+            std::process::Command::new("cat").stdin(std::process::Stdio::piped()).spawn().unwrap();
+        let writer = ProcessId {
+            pid: other.id(),
+            start_ticks: crate::procfs::start_ticks(other.id()).unwrap(),
+        };
+        let mut file = OpenOptions::new().append(true).open(&path).unwrap();
+        let opened = Record::Opened { writer, unix_s: now_unix_s() };
+        writeln!(file, "{}", serde_json::to_string(&opened).unwrap()).unwrap();
+        writeln!(file, "{}", serde_json::to_string(&started()).unwrap()).unwrap();
+        drop(file);
+        let before = std::fs::read_to_string(&path).unwrap();
+        let error = Journal::open(&path).unwrap_err();
+        assert!(matches!(error, JournalError::InUse { pid, .. } if pid == writer.pid), "{error}");
+        let text = error.to_string();
+        assert!(text.contains(&format!("written by pid {} since ", writer.pid)), "{text}");
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), before, "refused: not touched");
+
+        // Once it has ended, the journal is this process's, and says so.
+        drop(other.stdin.take());
+        other.wait().unwrap();
+        let (_, progress) = Journal::open(&path).unwrap();
+        assert!(progress.unfinished(), "the other writer's batch goes on");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let last: Record = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+        assert!(
+            matches!(last, Record::Opened { writer, .. } if writer == ProcessId::this()),
+            "{last:?}"
+        );
     }
 
     #[test]

@@ -9,6 +9,7 @@ use sandcell_ipc::msg::JobState as State;
 use sandcell_ipc::runtime::{create_node, install_shutdown_flag};
 
 use crate::cell::Cell;
+use crate::claim::Claim;
 use crate::config::{Backend, CellConfig, Clock, DeviceSettings};
 use crate::journal::{Journal, report};
 use crate::process::{ProcessManager, ProcessSpec};
@@ -43,6 +44,10 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         anyhow::anyhow!("cannot create the state folder {}: {e}", state_dir.display())
     })?;
     let state_dir = std::fs::canonicalize(&state_dir).unwrap_or(state_dir);
+    // Before anything of the cell is touched (its log, its journal, its services, its devices):
+    // this supervisor alone runs the cell, until it ends.
+    let _claim = Claim::take(&domain, &state_dir, &options.config)?;
+    check_devices_free(&config)?;
     // The console shows the job's progress; the supervisor's log goes next to the services'.
     let log = state_dir.join("logs").join("supervisor.log");
     sandcell_ipc::runtime::init_logging_to_file("supervisor", &log)
@@ -92,6 +97,26 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         }
         Err(e) => Err(e),
     }
+}
+
+/// Refuses a device of the cell that another process drives already (the OS tells for a
+/// Net F/T: a UDP socket connected to its address), before any service starts.
+fn check_devices_free(config: &CellConfig) -> anyhow::Result<()> {
+    for (device, device_config) in config.devices.all() {
+        if device_config.backend != Backend::Netft {
+            continue;
+        }
+        let key = format!("devices.{device}.netft");
+        let settings = config
+            .device_settings(device, device_config, Backend::Netft)
+            .map_err(|message| anyhow::anyhow!("{key}: {message}"))?;
+        if let DeviceSettings::Netft(text) = settings {
+            let netft = sandcell_netft::NetFtConfig::parse(&text, &key)?;
+            sandcell_netft::service::check_sensor_free(&netft)
+                .map_err(|e| anyhow::anyhow!("devices.{device}: {e}"))?;
+        }
+    }
+    Ok(())
 }
 
 /// The process set of a checked cell config: one spec per service. The simulator serves the

@@ -82,6 +82,38 @@ pub fn cell_command(domain: &TestDomain, config: &str, args: &[&str]) -> (bool, 
     (out.status.success(), text)
 }
 
+/// `sandcell run --config CONFIG` in `domain`, run to its end: (success, what it printed on
+/// stdout and stderr). Killed, and the test failed, if it still runs after `timeout`.
+pub fn run_to_end(domain: &TestDomain, config: &str, timeout: Duration) -> (bool, String) {
+    let out = std::env::temp_dir().join(format!(
+        "sandcell-run-{}-{}.out",
+        domain.name(),
+        std::process::id()
+    ));
+    let file = std::fs::File::create(&out).unwrap();
+    let mut command = Command::new(env!("CARGO_BIN_EXE_sandcell"));
+    command.args(["run", "--config", config]).stdin(Stdio::null());
+    command.stdout(file.try_clone().unwrap()).stderr(file).envs(domain.env());
+    let mut child = command.spawn().unwrap();
+    let deadline = Instant::now() + timeout;
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break Some(status);
+        }
+        if Instant::now() >= deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let text = std::fs::read_to_string(&out).unwrap_or_default();
+    let _ = std::fs::remove_file(&out);
+    let status =
+        status.unwrap_or_else(|| panic!("`sandcell run` still ran after {timeout:?}:\n{text}"));
+    (status.success(), text)
+}
+
 /// Polls `done` every 50 ms; panics naming `what` after `timeout`.
 pub fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
     let deadline = Instant::now() + timeout;

@@ -38,7 +38,7 @@ use sandcell_ipc::services::{
 };
 
 use crate::config::CellConfig;
-use crate::journal::{Journal, Record};
+use crate::journal::{Journal, Record, now_unix_s};
 use crate::machine::{Event, Job, Recovery, Role, in_contact, recovery, robot_moves};
 use crate::process::ProcessManager;
 use crate::report::{self, FaceRef, Reporter};
@@ -130,12 +130,6 @@ pub(crate) struct Cell {
     /// Generation of the sensor's service when it was last biased.
     biased_generation: u64,
     reporter: Reporter,
-}
-
-fn now_unix_s() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
 }
 
 impl Cell {

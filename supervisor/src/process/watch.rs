@@ -214,7 +214,7 @@ impl Watch {
             let found = match found {
                 Some(m) => Some(m),
                 None => {
-                    let group = process_group(beat.pid);
+                    let group = crate::procfs::process_group(beat.pid);
                     self.managed
                         .iter_mut()
                         .find(|m| m.child.as_ref().is_some_and(|c| Some(c.id()) == group))
@@ -525,14 +525,6 @@ impl Watch {
     }
 }
 
-/// The process group of `pid` (from /proc), if it can be read.
-fn process_group(pid: u32) -> Option<u32> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // pid (comm) state ppid pgrp …; comm may hold spaces and parentheses: split after the last ')'.
-    let rest = &stat[stat.rfind(')')? + 1..];
-    rest.split_whitespace().nth(2)?.parse().ok()
-}
-
 /// An exit status in words.
 pub fn describe(status: ExitStatus) -> String {
     match (status.code(), status.signal()) {
@@ -566,6 +558,5 @@ mod tests {
         assert_eq!(describe(ExitStatus::from_raw(0)), "exit status 0");
         assert_eq!(describe(ExitStatus::from_raw(3 << 8)), "exit status 3");
         assert_eq!(describe(ExitStatus::from_raw(9)), "signal 9 (SIGKILL)");
-        assert_eq!(process_group(std::process::id()), Some(unsafe { libc::getpgrp() } as u32));
     }
 }
