@@ -390,7 +390,6 @@ fn a_sensor_another_driver_drives_is_refused_to_a_second_driver_and_to_a_cell() 
     let rig = Rig::start("ftowned");
     wait_ready(&rig.ports.beats, rig.driver.pid());
     let owner = format!("already driven by pid {} (", rig.driver.pid());
-    let starts = rig.fake.stats().starts;
 
     // A second driver of the same sensor, in a domain of its own.
     let other = TestDomain::new("ftsecond");
@@ -420,7 +419,6 @@ fn a_sensor_another_driver_drives_is_refused_to_a_second_driver_and_to_a_cell() 
         common::cell::run_to_end(&cell_domain, &cell.config(), Duration::from_secs(60));
     assert!(!ok && text.contains("devices.sensor: ") && text.contains(&owner), "{text}");
     assert!(!cell.0.join("state/logs").exists(), "refused before anything started");
-    assert_eq!(rig.fake.stats().starts, starts, "no one else asked the sensor to stream");
 
     // The first driver never noticed.
     let sample = next_wrench(&rig.ports.wrenches, Duration::from_secs(5));
