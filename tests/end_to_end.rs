@@ -2,9 +2,10 @@
 //! in the journal: a batch of three watch boxes in lockstep, the simulator's second object (the
 //! hex box), and one watch box in real time (1 kHz on the wall clock, the 1 kHz processes at
 //! SCHED_FIFO where the machine grants it). The quick cell's coat wears ten times faster than
-//! the default cell's, so each face is sanded for 5 s. An object with a face the cell cannot
-//! reach (an overhang) is sanded everywhere else, across a stop and a resume, and reported as
-//! `sandcell run --json` events.
+//! the default cell's, so each face is sanded for 5 s. In real time a stray publishes joint
+//! commands for two faces; the simulator obeys only the controller. An object with a face the
+//! cell cannot reach (an overhang) is sanded everywhere else, across a stop and a resume, and
+//! reported as `sandcell run --json` events.
 
 mod common;
 
@@ -161,8 +162,38 @@ fn one_watch_box_in_real_time_passes_every_face_or_faults_only_on_the_hosts_real
         CellDir::with("e2ert", |t| t.replace("clock = \"lockstep\"", "clock = \"realtime\""));
     let config = cell.config();
     let mut supervisor = spawn(&domain, "supervisor", &["run", "--config", &config]);
+    // A stray publishing joint commands for two faces: a real-time drive takes commands as they
+    // come, so only its check of the publisher keeps it to the controller's.
+    wait_for("a face done", Duration::from_secs(600), || {
+        !faces_done(&cell.journal()).is_empty() || supervisor.exited()
+    });
+    let state = sandcell_supervisor::control::cell_state(domain.domain(), Duration::from_secs(5));
+    let controller = state
+        .ok()
+        .and_then(|s| s.services().iter().find(|s| s.name.as_str() == "controller").map(|s| s.pid));
+    let stray = common::stray::Stray::start(&domain);
+    let done = faces_done(&cell.journal()).len();
+    wait_for("two more faces done", Duration::from_secs(600), || {
+        faces_done(&cell.journal()).len() >= done + 2 || supervisor.exited()
+    });
+    let sent = stray.stop();
     let status = supervisor.wait_exit(Duration::from_secs(1200));
     let batch = Batch { records: cell.journal() };
+    let me = std::process::id();
+    let (publishers, reports) =
+        common::stray::sim_publishers(&cell.0.join("state/logs/sim.log"), me);
+    println!("the stray sent {sent} joint commands; the simulator counted {publishers:?}");
+    if sent > 0 {
+        assert_eq!(reports, 1, "the stray reported once in the simulator's log");
+        let stray = publishers.iter().find(|p| p.0 == me).expect("the stray counted");
+        assert!(!stray.1 && stray.2 > 0 && stray.2 <= sent, "{publishers:?}");
+    }
+    // The controller's publisher, and a restarted controller's: never the stray's.
+    let obeyed: Vec<u32> = publishers.iter().filter(|p| p.1).map(|p| p.0).collect();
+    assert!(
+        !obeyed.contains(&me) && controller.is_some_and(|c| obeyed.contains(&c)),
+        "the controller ({controller:?}) obeyed, the stray ({me}) not: {publishers:?}"
+    );
     assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
     let stops: Vec<&str> = batch
         .records

@@ -1,6 +1,6 @@
-//! Which processes hold a network endpoint, as the kernel tells it in `/proc`: a device that one
-//! driver owns exclusively (a Net F/T's address, later a Modbus server's) is refused to a second
-//! one with the first named.
+//! Processes as the kernel tells of them in `/proc`: which one holds a network endpoint (a
+//! device that one driver owns exclusively, a Net F/T's address, is refused to a second one with
+//! the first named), which process started another, and a process's command line.
 //!
 //! A socket is found by its addresses in `/proc/net/udp` and `/proc/net/udp6`, and its process by
 //! the `socket:[inode]` link among `/proc/<pid>/fd/`. Sockets of other users' processes are found
@@ -135,7 +135,16 @@ fn owners_of(sockets: impl Iterator<Item = UdpSocketEntry>) -> Vec<Owner> {
     owners
 }
 
-fn command_of(pid: u32) -> String {
+/// The parent of `pid` (the process that started it, or the one that adopted it); `None` if no
+/// such process runs.
+pub fn parent_of(pid: u32) -> Option<u32> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // pid (comm) state ppid …; comm may hold spaces and parentheses: split after the last ')'.
+    stat[stat.rfind(')')? + 1..].split_whitespace().nth(1)?.parse().ok()
+}
+
+/// The command line of `pid`, arguments separated by spaces (its `comm` if that cannot be read).
+pub fn command_of(pid: u32) -> String {
     let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
     let words: Vec<String> = cmdline
         .split(|b| *b == 0)
@@ -225,5 +234,15 @@ mod tests {
         assert_eq!(bound, connected);
         assert!(udp_connected_to(target).is_empty(), "gone with its process");
         assert!(udp_bound_to(SocketAddr::from(([127, 0, 0, 1], 0))).is_empty(), "port 0: any");
+    }
+
+    #[test]
+    fn a_child_names_its_parent() {
+        let mut child = Command::new("cat").stdin(Stdio::piped()).spawn().unwrap();
+        assert_eq!(parent_of(child.id()), Some(std::process::id()));
+        assert_eq!(command_of(child.id()), "cat");
+        drop(child.stdin.take());
+        child.wait().unwrap();
+        assert_eq!(parent_of(child.id()), None);
     }
 }

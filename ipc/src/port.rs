@@ -244,9 +244,13 @@ pub struct Sender<T: Debug + ZeroCopySend + 'static> {
 #[derive(Debug)]
 pub struct Receiver<T: Debug + ZeroCopySend + 'static> {
     service: &'static str,
+    factory: PubSubFactory<T>,
     subscriber: Subscriber<ipc::Service, T, ()>,
     listener: Listener<ipc::Service>,
 }
+
+type PubSubFactory<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 
 /// How long a send waits for a subscriber whose buffer is full (on a topic without safe
 /// overflow) before it fails.
@@ -282,7 +286,7 @@ impl<T: Debug + Copy + ZeroCopySend + Stamped + 'static> Topic<T> {
             .create()
             .map_err(|e| open_err(self.name, "subscriber", e))?;
         let listener = open_listener(node, self.name, event_ports(&self.qos))?;
-        Ok(Receiver { service: self.name, subscriber, listener })
+        Ok(Receiver { service: self.name, factory: service, subscriber, listener })
     }
 }
 
@@ -385,6 +389,29 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Receiver<T> {
     /// Service name.
     pub fn service(&self) -> &'static str {
         self.service
+    }
+
+    /// The id of the publisher that sent `sample`: iceoryx2's, unique on the machine for the
+    /// publisher's life, and nothing a sender writes into a sample.
+    pub fn publisher_id(&self, sample: &Received<T>) -> u128 {
+        sample.header().publisher_id().value()
+    }
+
+    /// The pid of the process that the publisher of `sample` was opened in, as iceoryx2
+    /// recorded it when the publisher was created; `None` once that publisher is gone.
+    pub fn publisher_pid(&self, sample: &Received<T>) -> Option<u32> {
+        use iceoryx2::prelude::CallbackProgression;
+        use iceoryx2::service::port_factory::PortFactory as _;
+        let id = sample.header().publisher_id();
+        let mut pid = None;
+        self.factory.dynamic_config().list_publishers(|details| {
+            if details.publisher_id != id {
+                return CallbackProgression::Continue;
+            }
+            pid = details.node_id.pid::<ipc::Service>().ok().map(|p| p.value() as u32);
+            CallbackProgression::Stop
+        });
+        pid
     }
 }
 

@@ -305,6 +305,11 @@ impl core::fmt::Display for Qos {
     }
 }
 
+/// The topics whose samples make the cell act: the joint commands the drives apply and the
+/// trajectories the controller runs. Everything request-response is a command too. A tool never
+/// publishes these into a cell that is live (`cellscope replay` refuses them whatever its flags).
+pub const COMMAND_TOPICS: [&str; 2] = [JOINT_COMMAND.name, TRAJECTORY.name];
+
 /// Every service of the cell.
 pub fn catalogue() -> Vec<ServiceInfo> {
     vec![

@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 pub mod cell;
+pub mod stray;
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, ChildStdout, Command, Stdio};
@@ -117,6 +118,11 @@ impl Proc {
             );
             std::thread::sleep(Duration::from_millis(20));
         }
+    }
+
+    /// True once the process has exited (its status is kept for [`Proc::wait_exit`]).
+    pub fn exited(&mut self) -> bool {
+        self.child.try_wait().expect("try_wait").is_some()
     }
 
     /// The process's stdin, if piped.

@@ -1,6 +1,7 @@
 //! The small runtime every process of the cell shares: node creation in the cell's domain,
 //! logging, clean shutdown on SIGTERM/SIGINT, heartbeats, the cell clock (from
-//! [`crate::clock`]), and real-time scheduling for the 1 kHz processes. It sits on top of the
+//! [`crate::clock`]), real-time scheduling for the 1 kHz processes, and the gate that keeps a
+//! drive to its own cell's commands ([`CommandGate`]). It sits on top of the
 //! ports: the heartbeat is a catalogue service like any other.
 //!
 //! ```no_run
@@ -18,6 +19,7 @@
 //! # }
 //! ```
 
+mod command_gate;
 mod heartbeat;
 mod logging;
 mod realtime;
@@ -27,6 +29,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use iceoryx2::prelude::{NodeBuilder, NodeName, SignalHandlingMode, ipc};
 
+pub use command_gate::{CommandGate, PublisherCount};
 pub use heartbeat::{HEARTBEAT_PERIOD, HeartbeatSender};
 pub use logging::{LOG_ENV, init_logging, init_logging_to_file};
 pub use realtime::{RealtimeConfig, RealtimeStatus, enable_realtime, normal_scheduling};

@@ -15,7 +15,9 @@ use sandcell_ipc::msg::{
     ReplyStatus, ScannerReply, ServiceState, served_devices,
 };
 use sandcell_ipc::port::{Server, SliceSender};
-use sandcell_ipc::runtime::{ClockMode, Runtime, RuntimeOptions, Ticker, create_node, mono_now_ns};
+use sandcell_ipc::runtime::{
+    ClockMode, CommandGate, Runtime, RuntimeOptions, Ticker, create_node, mono_now_ns,
+};
 use sandcell_ipc::services::{
     JOINT_COMMAND, JOINT_STATE, ROBOT_COMMAND, SCANNER_CLOUD, SCANNER_COMMAND, SENSOR_COMMAND,
     WRENCH,
@@ -249,6 +251,8 @@ fn tick_loop(
         ms => Some(Duration::from_millis(ms)),
     };
     let mut ticker = Ticker::new(1_000_000);
+    let mut gate = CommandGate::new("joint commands");
+    let mut reported: Option<String> = None;
     rt.heartbeat.set_state(ServiceState::Ready);
     rt.heartbeat.beat(0)?;
 
@@ -266,6 +270,7 @@ fn tick_loop(
                     rt,
                     world,
                     Streams { joint_state: &joint_state, commands: &commands, robot: &robot },
+                    &mut gate,
                     served,
                     snapshots,
                     lockstep_wait,
@@ -278,7 +283,13 @@ fn tick_loop(
             ClockMode::Realtime => {
                 let tick = ticker.wait();
                 missed = tick.missed;
-                if let Some(command) = commands.latest()? {
+                let mut newest = None;
+                while let Some(sample) = commands.receive()? {
+                    if gate.admit(&commands, &sample, mono_now_ns()) {
+                        newest = Some(*sample.payload());
+                    }
+                }
+                if let Some(command) = newest {
                     world.apply_command(&command);
                 }
                 // Every tick's state and wrench, stamped with the tick's own time: after a
@@ -294,8 +305,14 @@ fn tick_loop(
         }
         rt.clock.observe(cell_time(world));
         rt.heartbeat.record_tick(mono_now_ns() - started, missed);
+        let fault = gate.fault(mono_now_ns());
+        if fault != reported {
+            rt.heartbeat.set_fault(fault.as_deref());
+            reported = fault;
+        }
         rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
     }
+    gate.log_counts();
     Ok(())
 }
 
@@ -327,11 +344,14 @@ struct Streams<'a> {
 }
 
 /// Lockstep: waits for the command answering the current tick (at most `limit` of wall time,
-/// if given), serving device requests and scans and sending heartbeats meanwhile.
+/// if given) from a process of the cell, serving device requests and scans and sending
+/// heartbeats meanwhile.
+#[allow(clippy::too_many_arguments)]
 fn wait_for_command(
     rt: &mut Runtime,
     world: &mut World,
     streams: Streams<'_>,
+    gate: &mut CommandGate,
     served: &mut Served,
     snapshots: &Receiver<SnapshotRequest>,
     limit: Option<Duration>,
@@ -340,7 +360,8 @@ fn wait_for_command(
     loop {
         while let Some(sample) = streams.commands.receive()? {
             let command = *sample.payload();
-            if command.tick == world.tick() {
+            if gate.admit(streams.commands, &sample, mono_now_ns()) && command.tick == world.tick()
+            {
                 return Ok(Some(command));
             }
         }

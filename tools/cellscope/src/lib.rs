@@ -115,7 +115,10 @@ pub enum Command {
         #[arg(long)]
         count: Option<u64>,
     },
-    /// Publish a recording onto the cell's services again, byte for byte.
+    /// Publish a recording onto the cell's services again, byte for byte, into a domain where
+    /// no cell runs. A live domain (a supervisor alive, or a publisher already on a recorded
+    /// service) is refused; with --into-live-cell the recording's observations are replayed
+    /// there, but never a command (joint commands, trajectories).
     Replay {
         /// The MCAP file.
         file: PathBuf,
@@ -125,6 +128,10 @@ pub enum Command {
         /// Replay only these services.
         #[arg(long = "service")]
         services: Vec<String>,
+        /// Replay into a domain where a cell runs (its services then also receive the recorded
+        /// joint states, wrenches, clouds, …). Command topics are refused there all the same.
+        #[arg(long)]
+        into_live_cell: bool,
     },
     /// Plot force, impedance error z_q, control input u and joint traces (the paper's Fig. 11).
     Plot {
@@ -175,8 +182,8 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> anyho
         Command::Record { output, services, duration_s, count } => {
             mcap_io::record(&domain, &output, &services, seconds(duration_s), count, &stop)
         }
-        Command::Replay { file, speed, services } => {
-            mcap_io::replay(&domain, &file, speed, &services, &stop)
+        Command::Replay { file, speed, services, into_live_cell } => {
+            mcap_io::replay(&domain, &file, speed, &services, into_live_cell, &stop)
         }
         Command::Plot { from, live_s, output } => match (from, live_s) {
             (Some(file), None) => plot::from_file(&file, &output),

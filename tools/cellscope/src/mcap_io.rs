@@ -219,6 +219,7 @@ pub fn replay(
     file: &Path,
     speed: f64,
     only: &[String],
+    into_live_cell: bool,
     stop: &Arc<AtomicBool>,
 ) -> anyhow::Result<()> {
     if !(speed.is_finite() && speed >= 0.0) {
@@ -229,6 +230,8 @@ pub fn replay(
         anyhow::anyhow!("{} is not a readable MCAP recording: {e}", file.display())
     };
     let node = create_node(&format!("cellscope-replay-{}", std::process::id()), domain)?;
+    let services = recorded_services(&bytes, only).map_err(|e| bad(&e))?;
+    check_replay_target(domain, &node, &services, into_live_cell)?;
     let mut publishers: BTreeMap<String, Publish> = BTreeMap::new();
     let mut counts: BTreeMap<String, u64> = BTreeMap::new();
     let mut first: Option<(u64, Instant)> = None;
@@ -276,6 +279,92 @@ pub fn replay(
     }
     for (service, n) in &counts {
         println!("{}", json!({ "service": service, "replayed": n }));
+    }
+    Ok(())
+}
+
+/// The services of a recording's raw channels that `only` (if not empty) names.
+fn recorded_services(bytes: &[u8], only: &[String]) -> Result<Vec<String>, mcap::McapError> {
+    let mut services = std::collections::BTreeSet::new();
+    for message in mcap::MessageStream::new(bytes)? {
+        let message = message?;
+        if message.channel.message_encoding != RAW_ENCODING {
+            continue;
+        }
+        if let Some(service) = message.channel.metadata.get("sandcell.service")
+            && (only.is_empty() || only.contains(service))
+        {
+            services.insert(service.clone());
+        }
+    }
+    Ok(services.into_iter().collect())
+}
+
+/// Refuses a replay into a live cell: one whose supervisor is alive, or where a recorded
+/// service has a publisher already. With `into_live_cell` a live cell is accepted, but never
+/// for a command topic.
+fn check_replay_target(
+    domain: &Domain,
+    node: &sandcell_ipc::port::CellNode,
+    services: &[String],
+    into_live_cell: bool,
+) -> anyhow::Result<()> {
+    use sandcell_ipc::nodes::{self, Liveness};
+    let me = std::process::id() as i32;
+    let alive: Vec<_> = nodes::list(domain)?
+        .into_iter()
+        .filter(|n| n.liveness == Liveness::Alive && n.pid != me)
+        .collect();
+    let mut published = Vec::new();
+    for service in services {
+        let counts = with_topic!(service, |t| t.port_counts(node)?, |t| t.port_counts(node)?);
+        if let Ok(Some((publishers, _))) = counts
+            && publishers > 0
+        {
+            published.push(service.as_str());
+        }
+    }
+    let supervisor = alive.iter().find(|n| n.name == "supervisor");
+    if supervisor.is_none() && published.is_empty() {
+        return Ok(());
+    }
+    let cell = match supervisor {
+        Some(s) => format!("cell {:?} runs there (its supervisor is pid {})", domain.name(), s.pid),
+        None => format!(
+            "{} already has a publisher there ({})",
+            published.join(", "),
+            alive
+                .iter()
+                .map(|n| format!("{} pid {}", n.name, n.pid))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
+    let commands: Vec<&str> = services
+        .iter()
+        .map(String::as_str)
+        .filter(|s| sandcell_ipc::services::COMMAND_TOPICS.contains(s))
+        .collect();
+    if !into_live_cell {
+        anyhow::bail!(
+            "domain {:?} is live: {cell}; a replay there would feed a running cell recorded \
+             samples{}. Replay into a domain of its own (--domain NAME), or give \
+             --into-live-cell to replay observations only",
+            domain.name(),
+            if commands.is_empty() {
+                String::new()
+            } else {
+                format!(" and commands ({})", commands.join(", "))
+            }
+        );
+    }
+    if !commands.is_empty() {
+        anyhow::bail!(
+            "{} command the cell: never replayed into a live cell (domain {:?}: {cell}), \
+             whatever the flags; name the services to replay with --service",
+            commands.join(", "),
+            domain.name()
+        );
     }
     Ok(())
 }
