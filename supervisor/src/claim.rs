@@ -262,11 +262,27 @@ mod tests {
 
     use super::*;
 
-    fn temp_dir(tag: &str) -> PathBuf {
+    /// A fresh folder, removed when dropped (also when the test fails).
+    struct TempDir(PathBuf);
+
+    impl Drop for TempDir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    impl std::ops::Deref for TempDir {
+        type Target = Path;
+        fn deref(&self) -> &Path {
+            &self.0
+        }
+    }
+
+    fn temp_dir(tag: &str) -> TempDir {
         let dir = std::env::temp_dir().join(format!("sandcell-claim-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
-        dir
+        TempDir(dir)
     }
 
     /// Holds a lock file in a child process, `flock(1)`, described as a supervisor of `cell`
@@ -311,6 +327,31 @@ mod tests {
         unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) != 0 }
     }
 
+    // Another test of this process that starts a child holds a copy of every descriptor of
+    // this process from its fork to its exec (close-on-exec closes them only then): a lock just
+    // released may be held for that moment.
+    fn free_soon(path: &Path) -> bool {
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while locked(path) {
+            if Instant::now() >= deadline {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        true
+    }
+
+    fn take_soon(domain: &Domain, state: &Path) -> Claim {
+        let deadline = Instant::now() + Duration::from_secs(2);
+        loop {
+            match Claim::take(domain, state, Path::new("/cells/a.toml")) {
+                Ok(claim) => return claim,
+                Err(e) if Instant::now() >= deadline => panic!("{e}"),
+                Err(_) => std::thread::sleep(Duration::from_millis(5)),
+            }
+        }
+    }
+
     impl Drop for OtherHolder {
         fn drop(&mut self) {
             drop(self.0.stdin.take());
@@ -329,10 +370,11 @@ mod tests {
         assert_eq!(holder.cell, domain.name());
         assert!(locked(&state.join(STATE_LOCK)) && locked(&domain.domain().supervisor_lock()));
         drop(claim);
-        assert!(!locked(&state.join(STATE_LOCK)) && !locked(&domain.domain().supervisor_lock()));
-        Claim::take(domain.domain(), &state, Path::new("/cells/a.toml")).unwrap();
+        assert!(
+            free_soon(&state.join(STATE_LOCK)) && free_soon(&domain.domain().supervisor_lock())
+        );
+        take_soon(domain.domain(), &state);
         assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
-        std::fs::remove_dir_all(&state).unwrap();
     }
 
     #[test]
@@ -377,10 +419,8 @@ mod tests {
         );
         // The refused claim took nothing: with the holder gone, the cell is free.
         drop(other);
-        assert!(!locked(&lock));
-        Claim::take(domain.domain(), &state, Path::new("/cells/a.toml")).unwrap();
-        std::fs::remove_dir_all(&state).unwrap();
-        std::fs::remove_dir_all(&elsewhere).unwrap();
+        assert!(free_soon(&lock));
+        take_soon(domain.domain(), &state);
     }
 
     #[test]
