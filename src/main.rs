@@ -14,6 +14,12 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Start the cell from its config file and run a batch (or resume the journal's).
+    ///
+    /// The batch outlives its terminal: SIGHUP (a closed terminal, a dropped SSH session) is
+    /// ignored, and a console that cannot be written any more (a closed pipe) is noted in the
+    /// supervisor's log; the job goes on. SIGINT (Ctrl-C) and SIGTERM stop it cleanly: the
+    /// robot retracts and brakes, and the journal keeps the batch for the next `run`. A full
+    /// disk under the journal pauses the job with the reason until `sandcell cell resume`.
     Run {
         /// The cell config.
         #[arg(long, default_value = "cells/sim.toml")]
@@ -163,11 +169,10 @@ fn service(name: &str, args: Vec<String>) -> anyhow::Result<()> {
 
 fn main() {
     if let Err(error) = run(Cli::parse()) {
-        // The one place errors reach the user: the whole chain, one line, no backtrace.
-        #[allow(clippy::print_stderr)]
-        {
-            eprintln!("error: {error:#}");
-        }
+        // The one place errors reach the user: the whole chain, one line, no backtrace. A
+        // closed stderr loses the line, never panics.
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), "error: {error:#}");
         std::process::exit(1);
     }
 }

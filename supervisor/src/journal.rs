@@ -257,6 +257,8 @@ pub enum JournalError {
 pub struct Journal {
     path: PathBuf,
     file: File,
+    /// The length of its whole records: a write cut short (a full disk) is cut off again.
+    len: u64,
 }
 
 impl Journal {
@@ -323,19 +325,29 @@ impl Journal {
         if !progress.unfinished() {
             progress.records.clear();
         }
-        let mut journal = Self { path: path.to_owned(), file };
+        let mut journal = Self { path: path.to_owned(), file, len: valid_len };
         journal.append(&Record::Opened { writer: me, unix_s: now_unix_s() })?;
         Ok((journal, progress))
     }
 
-    /// Appends `record` and waits until it is on disk.
+    /// Appends `record` and waits until it is on disk. A record that cannot be written whole
+    /// (a full disk) leaves nothing behind: the file is cut back to its last whole record, and
+    /// the same record can be appended again later.
     pub fn append(&mut self, record: &Record) -> Result<(), JournalError> {
         let io = |source| JournalError::Io { path: self.path.clone(), source };
         let mut line =
             serde_json::to_string(record).map_err(|e| io(std::io::Error::other(e.to_string())))?;
         line.push('\n');
-        self.file.write_all(line.as_bytes()).map_err(io)?;
-        self.file.sync_data().map_err(io)
+        let written = self.file.write_all(line.as_bytes()).and_then(|()| self.file.sync_data());
+        if let Err(error) = written {
+            // Cutting a file shorter needs no free space.
+            if let Err(cut) = self.file.set_len(self.len) {
+                tracing::error!(journal = %self.path.display(), %cut, "cannot cut a partial record");
+            }
+            return Err(io(error));
+        }
+        self.len += line.len() as u64;
+        Ok(())
     }
 
     /// The file.

@@ -268,6 +268,18 @@ pub enum Event {
     },
     /// SIGTERM or SIGINT: the job stops and keeps the journal for a resume.
     Stopping,
+    /// The journal cannot be written (a full disk): the job pauses at its next step.
+    JournalBlocked {
+        /// Why, and what to do.
+        reason: String,
+    },
+    /// At the end, records the journal still could not take, as its lines.
+    JournalUnwritten {
+        /// The journal file.
+        journal: String,
+        /// The records, one JSON line each, to append to it.
+        lines: Vec<String>,
+    },
     /// The cell faulted.
     Fault {
         /// Why.
@@ -380,6 +392,15 @@ impl Event {
             Event::Stopping => {
                 "stopping on request; the journal keeps the batch for a resume".to_owned()
             }
+            Event::JournalBlocked { reason } => {
+                format!("the journal cannot be written, pausing at the next step: {reason}")
+            }
+            Event::JournalUnwritten { journal, lines } => format!(
+                "the journal {journal} could not take these {} records; append them to it to \
+                 resume the batch from them:\n{}",
+                lines.len(),
+                lines.join("\n")
+            ),
             Event::Fault { reason } => format!("fault: {reason}"),
             Event::Report { objects } if objects.is_empty() => return None,
             Event::Report { objects } => format!("\n{}", format_report(objects).trim_end()),

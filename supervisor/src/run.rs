@@ -54,6 +54,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("cannot open the supervisor's log {}: {e}", log.display()))?;
     let (journal, progress) = Journal::open(&state_dir.join("journal.jsonl"))?;
     let shutdown = install_shutdown_flag()?;
+    ignore_hangup()?;
     let specs = process_specs(&config, &domain, &options.exe, &state_dir)?;
     let mut reporter = Reporter::stdout(options.json);
     reporter.emit(Event::CellStarted {
@@ -97,6 +98,18 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         }
         Err(e) => Err(e),
     }
+}
+
+/// A batch outlives its terminal: a hangup (an SSH session dropped, a terminal window closed)
+/// is not a stop, and the job goes on with its log (the console's lines are lost, which the
+/// reporter notes once). SIGINT and SIGTERM still stop it cleanly. The services, started after
+/// this, ignore it too.
+fn ignore_hangup() -> anyhow::Result<()> {
+    // SAFETY: setting a signal's disposition to SIG_IGN installs no handler code.
+    if unsafe { libc::signal(libc::SIGHUP, libc::SIG_IGN) } == libc::SIG_ERR {
+        anyhow::bail!("cannot ignore SIGHUP: {}", std::io::Error::last_os_error());
+    }
+    Ok(())
 }
 
 /// Refuses a device of the cell that another process drives already (the OS tells for a

@@ -35,6 +35,10 @@ where
         .with_writer(writer)
         .with_ansi(ansi)
         .with_target(false)
+        // A log that cannot be written (a full disk) loses its lines, nothing else: no message
+        // per lost line on stderr, which is the same file for a service and the operator's
+        // console for the supervisor.
+        .log_internal_errors(false)
         .try_init()
         .is_ok();
     // iceoryx2 logs through its own logger; keep it to warnings and above unless asked.

@@ -127,6 +127,10 @@ pub(crate) struct Cell {
     last_published: Option<(Instant, CellState)>,
     pause_pending: bool,
     abort_pending: bool,
+    /// Records of the batch not yet in the journal (its disk was full), oldest first.
+    journal_backlog: Vec<Record>,
+    /// Why the journal cannot be written now; the job pauses at its next step while it is set.
+    journal_blocked: Option<String>,
     /// Generation of the sensor's service when it was last biased.
     biased_generation: u64,
     reporter: Reporter,
@@ -179,6 +183,8 @@ impl Cell {
             last_published: None,
             pause_pending: false,
             abort_pending: false,
+            journal_backlog: Vec::new(),
+            journal_blocked: None,
             biased_generation: 0,
             reporter,
         })
@@ -224,10 +230,40 @@ impl Cell {
         Role::ALL.into_iter().filter(|r| self.service_of(*r) == service).collect()
     }
 
+    /// Journals `record`. One that cannot be written (a full disk) is kept, with every later
+    /// one, in order, and the job pauses at its next step with the reason: the step goes on (what
+    /// it did is known, only not yet on disk), and `resume` writes them first.
     fn record(&mut self, record: Record) -> StepResult<()> {
-        self.journal.append(&record).map_err(|e| Interrupt::Fatal(e.to_string()))?;
-        self.batch_records.push(record);
+        self.batch_records.push(record.clone());
+        self.journal_backlog.push(record);
+        self.flush_journal();
         Ok(())
+    }
+
+    /// Writes the records not yet in the journal; true when none is left.
+    fn flush_journal(&mut self) -> bool {
+        while let Some(record) = self.journal_backlog.first() {
+            if let Err(error) = self.journal.append(record) {
+                let reason = format!(
+                    "{error}: {} record(s) of the batch wait to be journalled; free space on its \
+                     disk, then `sandcell cell resume`",
+                    self.journal_backlog.len()
+                );
+                if self.journal_blocked.is_none() {
+                    tracing::error!(%error, "the journal cannot be written: pausing");
+                    self.emit(report::Event::JournalBlocked { reason: reason.clone() });
+                    self.pause_pending = true;
+                }
+                self.journal_blocked = Some(reason);
+                self.publish_state(true);
+                return false;
+            }
+            self.journal_backlog.remove(0);
+        }
+        if self.journal_blocked.take().is_some() {
+            tracing::info!("the journal is written again");
+        }
+        true
     }
 
     fn request_id(&mut self) -> u64 {
@@ -433,8 +469,15 @@ impl Cell {
             .map_err(|e| anyhow::anyhow!("{e:?}"))
     }
 
-    /// Stops the process set; the batch's records and the reporter, for the report.
-    pub(crate) fn shut_down(self) -> (Vec<Record>, Reporter) {
+    /// Stops the process set; the batch's records and the reporter, for the report. Records
+    /// the journal still could not take are handed to the user, so that none is lost.
+    pub(crate) fn shut_down(mut self) -> (Vec<Record>, Reporter) {
+        if !self.flush_journal() {
+            let lines =
+                self.journal_backlog.iter().filter_map(|r| serde_json::to_string(r).ok()).collect();
+            let journal = self.journal.path().display().to_string();
+            self.emit(report::Event::JournalUnwritten { journal, lines });
+        }
         self.manager.shutdown();
         (self.batch_records, self.reporter)
     }

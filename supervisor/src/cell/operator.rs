@@ -44,7 +44,7 @@ impl Cell {
             face_position: c.face_position,
             face_count: c.faces,
             attempt: c.attempt,
-            fault: MessageText::new(self.job.reason()),
+            fault: MessageText::new(self.journal_blocked.as_deref().unwrap_or(self.job.reason())),
             ..CellState::default()
         };
         let statuses = self.manager.statuses();
@@ -111,6 +111,10 @@ impl Cell {
                 out_of_order(format!("nothing to pause in state {}", state.name()))
             }
             Some(SupervisorOp::Resume) if state == State::Paused => {
+                if !self.flush_journal() {
+                    let reason = self.journal_blocked.clone().unwrap_or_default();
+                    return Err((ReplyCode::Failed, format!("still paused: {reason}")));
+                }
                 let to =
                     self.apply(Event::Resume).map_err(|e| (ReplyCode::Failed, e.to_string()))?;
                 Ok(format!("resumed at {}", to.name()))
