@@ -54,8 +54,9 @@ pub fn run(_args: InspectorArgs) -> anyhow::Result<()> {
         // Requests first, then the samples they name: a sample is published before the reply
         // that lets the supervisor ask about it, so it is queued by the time its request is.
         // Not so for an inspector started again, which gets the last captures as the cloud
-        // service's history when the scanner next looks for new readers (every 100 ms): a
-        // request naming a cloud not yet here waits for it up to CLOUD_WAIT.
+        // service's history when the scanner next looks for new readers (every 100 ms), and
+        // the model when the modeler next does: a request naming a cloud or a model not yet
+        // here waits for it up to CLOUD_WAIT.
         let mut requests = std::mem::take(&mut waiting);
         while let Some(request) = server.receive()? {
             requests.push((request, Instant::now() + CLOUD_WAIT));
@@ -89,7 +90,8 @@ pub fn run(_args: InspectorArgs) -> anyhow::Result<()> {
         for (request, wait_until) in requests {
             let asked = *request.payload();
             let here = |id| store_has(&kept, id);
-            if !(here(asked.before_cloud_id) && here(asked.after_cloud_id))
+            let model_here = model.as_ref().is_some_and(|m| m.model_id == asked.model_id);
+            if !(here(asked.before_cloud_id) && here(asked.after_cloud_id) && model_here)
                 && Instant::now() < wait_until
             {
                 waiting.push((request, wait_until));
