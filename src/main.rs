@@ -95,7 +95,14 @@ enum CellCommand {
     /// Stop after the current step; the robot holds.
     Pause(CellTarget),
     /// Go on from where the job paused.
-    Resume(CellTarget),
+    Resume {
+        /// The part in the gripper is another than the one the journal was sanding (the cell
+        /// paused for it): sand it as a new part, every face.
+        #[arg(long)]
+        as_new_part: bool,
+        #[command(flatten)]
+        target: CellTarget,
+    },
     /// End the batch (the journal keeps what was done).
     Abort(CellTarget),
     /// Serve a device by another backend (commissioning; refused while in contact).
@@ -121,7 +128,10 @@ fn cell_command(command: CellCommand) -> anyhow::Result<()> {
     use sandcell_supervisor::control;
     let answer = match command {
         CellCommand::Pause(t) => control::command(&cell_domain(&t)?, SupervisorOp::Pause, None)?,
-        CellCommand::Resume(t) => control::command(&cell_domain(&t)?, SupervisorOp::Resume, None)?,
+        CellCommand::Resume { as_new_part, target } => {
+            let op = if as_new_part { SupervisorOp::ResumeAsNewPart } else { SupervisorOp::Resume };
+            control::command(&cell_domain(&target)?, op, None)?
+        }
         CellCommand::Abort(t) => control::command(&cell_domain(&t)?, SupervisorOp::Abort, None)?,
         CellCommand::Swap { device, backend, target } => {
             let device =

@@ -288,8 +288,9 @@ fn a_face_the_cell_cannot_reach_is_reported_and_every_other_face_passes_across_a
     let after = events(&lines);
     assert!(status.success(), "{after:#?}");
     assert_eq!(named(&after, "batch_resumed").len(), 1);
+    // The re-scan may number the faces otherwise: the same face is the one pointing the same way.
     let replanned = named(&after, "planned");
-    assert_eq!(replanned[0]["unreachable"][0]["face"]["id"], face);
+    assert_eq!(replanned[0]["unreachable"][0]["face"]["direction"], direction.as_str());
     assert!(replanned[0]["done_before"].as_u64().unwrap() >= 2);
     let report = named(&after, "report");
     assert_eq!(report[0]["objects"][0]["unreachable"].as_array().unwrap().len(), 1);
@@ -300,12 +301,23 @@ fn a_face_the_cell_cannot_reach_is_reported_and_every_other_face_passes_across_a
     let journalled: Vec<&Record> =
         records.iter().filter(|r| matches!(r, Record::Unreachable { .. })).collect();
     assert_eq!(journalled.len(), 1, "journalled once across the resume: {journalled:?}");
-    assert!(
-        !records.iter().any(|r| matches!(r, Record::Sanded { face: f, .. } if *f == face)),
-        "the unreachable face was sanded"
-    );
+    let Record::Unreachable { geometry: Some(unreachable), .. } = journalled[0] else {
+        panic!("journalled with where it is: {journalled:?}");
+    };
+    // Faces by where they are on the part: the unreachable one never sanded, every other once.
+    let mut known = vec![*unreachable];
+    for r in &records {
+        if let Record::Inspected { geometry: Some(g), .. } = r {
+            assert_ne!(
+                common::cell::part_face(g, &mut known),
+                0,
+                "the unreachable face was sanded"
+            );
+        }
+    }
     let done = faces_done(&records);
-    let unique: BTreeSet<u32> = done.iter().map(|(f, _)| *f).collect();
+    let faces = common::cell::part_faces_done(&records);
+    let unique: BTreeSet<usize> = faces.iter().copied().collect();
     assert_eq!(unique.len(), done.len(), "a face done twice: {done:?}");
     assert_eq!(done.len(), sandable - 1, "{done:?}");
     assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");

@@ -7,6 +7,7 @@
 mod common;
 
 use std::collections::BTreeMap;
+use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -70,19 +71,15 @@ fn a_batch_survives_operator_commands_and_a_killed_supervisor_and_every_face_pas
     let records = cell.journal();
     assert_eq!(writers(&records), [first_pid, again.pid()], "one writer at a time");
     assert!(records.iter().any(|r| matches!(r, Record::Resumed { object: 0, .. })));
-    let done = faces_done(&records);
-    let mut faces: Vec<u32> = done.iter().map(|(f, _)| *f).collect();
-    faces.sort_unstable();
-    let count = faces.len();
-    faces.dedup();
-    assert_eq!(faces.len(), count, "a face done twice: {done:?}");
-    assert_eq!(count, 13, "every sandable face of the watch box: {done:?}");
-    assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
+    // Every face once (by where it is on the part: the re-scan after the resume may number
+    // the faces otherwise).
+    cell.assert_watch_box_batch_done();
     // Across the resume every face's attempts count 1, 2, … once each.
-    let mut attempts: BTreeMap<u32, Vec<u32>> = BTreeMap::new();
+    let mut known = Vec::new();
+    let mut attempts: BTreeMap<usize, Vec<u32>> = BTreeMap::new();
     for r in &records {
-        if let Record::Inspected { face, attempt, .. } = r {
-            attempts.entry(*face).or_default().push(*attempt);
+        if let Record::Inspected { attempt, geometry: Some(g), .. } = r {
+            attempts.entry(common::cell::part_face(g, &mut known)).or_default().push(*attempt);
         }
     }
     for (face, list) in &attempts {
@@ -109,19 +106,6 @@ fn writers(records: &[Record]) -> Vec<u32> {
             _ => None,
         })
         .collect()
-}
-
-/// Every face of the watch box done once, and passed, in one batch run to its end.
-fn assert_one_batch_every_face_passed_once(records: &[Record]) {
-    let batches = records.iter().filter(|r| matches!(r, Record::BatchStarted { .. })).count();
-    assert_eq!(batches, 1, "one batch: {records:?}");
-    let done = faces_done(records);
-    let mut faces: Vec<u32> = done.iter().map(|(f, _)| *f).collect();
-    faces.sort_unstable();
-    faces.dedup();
-    assert_eq!((faces.len(), done.len()), (13, 13), "every face once: {done:?}");
-    assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
-    assert!(matches!(records.last(), Some(Record::BatchEnded { how, .. }) if how == "done"));
 }
 
 #[test]
@@ -165,10 +149,78 @@ fn a_second_supervisor_of_a_running_cell_is_refused_and_an_unrelated_cell_runs_b
     // Neither cell noticed.
     first.wait_success(Duration::from_secs(600));
     beside_run.wait_success(Duration::from_secs(600));
+    cell.assert_watch_box_batch_done();
+    assert_eq!(writers(&cell.journal()), [pid], "one writer");
+    beside.assert_watch_box_batch_done();
+    assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
+}
+
+#[test]
+fn an_unfinished_batch_is_not_resumed_in_a_changed_cell_and_is_once_the_change_is_undone() {
+    let domain = TestDomain::new("changed");
+    let cell = CellDir::new("changed");
+    let config = cell.config();
+    // The object from a file of the test's own, to edit it later.
+    let repo_object = Path::new(env!("CARGO_MANIFEST_DIR")).join("objects/watch_box.toml");
+    let object = cell.0.join("watch_box.toml");
+    let object_text = std::fs::read_to_string(&repo_object).unwrap();
+    std::fs::write(&object, &object_text).unwrap();
+    let file = cell.0.join("cell.toml");
+    let original = std::fs::read_to_string(&file)
+        .unwrap()
+        .replace(&repo_object.display().to_string(), &object.display().to_string());
+    std::fs::write(&file, &original).unwrap();
+
+    let mut supervisor = spawn(&domain, "supervisor", &["run", "--config", &config]);
+    wait_for("three faces done", Duration::from_secs(300), || {
+        faces_done(&cell.journal()).len() >= 3
+    });
+    // SAFETY: plain syscall on the process this test started.
+    assert_eq!(unsafe { libc::kill(supervisor.pid() as libc::pid_t, libc::SIGTERM) }, 0);
+    assert!(!supervisor.wait_exit(Duration::from_secs(120)).success(), "stopped unfinished");
+    let stopped = faces_done(&cell.journal());
+
+    // Another object in the config: refused, naming the key, before anything starts.
+    let hex_box = repo_object.with_file_name("hex_box.toml");
+    std::fs::write(
+        &file,
+        original.replace(&object.display().to_string(), &hex_box.display().to_string()),
+    )
+    .unwrap();
+    let (ok, text) = common::cell::run_to_end(&domain, &config, Duration::from_secs(60));
+    assert!(!ok, "{text}");
+    assert!(
+        text.contains("the cell changed since its unfinished batch began")
+            && text.contains(&format!(
+                "batch.object-file was \"{}\", is \"{}\"",
+                object.display(),
+                hex_box.display()
+            ))
+            && text.contains("`sandcell run --new-batch` starts over"),
+        "{text}"
+    );
+    // The object's file edited in place: refused too.
+    std::fs::write(&file, &original).unwrap();
+    std::fs::write(&object, format!("{object_text}\n# edited\n")).unwrap();
+    let (ok, text) = common::cell::run_to_end(&domain, &config, Duration::from_secs(60));
+    assert!(!ok, "{text}");
+    assert!(
+        text.contains(&format!(
+            "{} (batch.object-file) changed since the batch began",
+            object.display()
+        )),
+        "{text}"
+    );
     let records = cell.journal();
-    assert_one_batch_every_face_passed_once(&records);
-    assert_eq!(writers(&records), [pid], "one writer");
-    assert_one_batch_every_face_passed_once(&beside.journal());
+    assert_eq!(faces_done(&records), stopped, "nothing done in the changed cell");
+    assert!(!records.iter().any(|r| matches!(r, Record::Resumed { .. })), "not resumed");
+
+    // The change undone: the batch resumes and finishes, every face once.
+    std::fs::write(&object, &object_text).unwrap();
+    let mut again = spawn(&domain, "supervisor", &["run", "--config", &config]);
+    again.wait_success(Duration::from_secs(600));
+    cell.assert_watch_box_batch_done();
+    assert!(cell.journal().iter().any(|r| matches!(r, Record::Resumed { .. })));
     assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
 }
 

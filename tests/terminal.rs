@@ -19,7 +19,6 @@ use common::spawn;
 use sandcell_ipc::msg::JobState;
 use sandcell_ipc::testing::TestDomain;
 use sandcell_supervisor::control;
-use sandcell_supervisor::journal::Record;
 
 /// One batch at a time: each uses both cores.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -72,22 +71,6 @@ impl Drop for Tmpfs {
     }
 }
 
-/// Every face of the watch box done once and passed, and every line of the journal whole.
-fn assert_batch_done(cell: &CellDir) {
-    let text = std::fs::read_to_string(cell.0.join("state/journal.jsonl")).unwrap();
-    for (i, line) in text.lines().enumerate() {
-        assert!(serde_json::from_str::<Record>(line).is_ok(), "journal line {}: {line:?}", i + 1);
-    }
-    let records = cell.journal();
-    let done = faces_done(&records);
-    let mut faces: Vec<u32> = done.iter().map(|(f, _)| *f).collect();
-    faces.sort_unstable();
-    faces.dedup();
-    assert_eq!((faces.len(), done.len()), (13, 13), "every face once: {done:?}");
-    assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
-    assert!(matches!(records.last(), Some(Record::BatchEnded { how, .. }) if how == "done"));
-}
-
 #[test]
 fn a_batch_whose_console_closes_and_that_gets_sighup_mid_face_finishes() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -128,7 +111,7 @@ fn a_batch_whose_console_closes_and_that_gets_sighup_mid_face_finishes() {
         std::thread::sleep(Duration::from_millis(50));
     };
     assert!(status.success(), "{status}");
-    assert_batch_done(&cell);
+    cell.assert_watch_box_batch_done();
     let log = std::fs::read_to_string(cell.0.join("state/logs/supervisor.log")).unwrap();
     assert_eq!(log.matches("the console output failed").count(), 1, "noted once");
     assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
@@ -147,7 +130,7 @@ fn the_services_logs_on_a_full_filesystem_do_not_stop_the_batch() {
     logs.fill();
     let mut supervisor = spawn(&domain, "supervisor", &["run", "--config", &cell.config()]);
     supervisor.wait_success(Duration::from_secs(600));
-    assert_batch_done(&cell);
+    cell.assert_watch_box_batch_done();
     drop(logs);
     assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
 }
@@ -187,7 +170,7 @@ fn a_full_disk_under_the_journal_pauses_the_batch_and_resume_goes_on_once_there_
     let (ok, text) = cell_command(&domain, &config, &["resume"]);
     assert!(ok && text.contains("resumed"), "{text}");
     supervisor.wait_success(Duration::from_secs(600));
-    assert_batch_done(&cell);
+    cell.assert_watch_box_batch_done();
     drop(state);
     assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
 }

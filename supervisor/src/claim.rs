@@ -50,7 +50,7 @@ impl Holder {
         format!(
             "pid {} since {} (supervisor of {})",
             self.process.pid,
-            local_time(self.since_unix_s),
+            crate::wall::local_time(self.since_unix_s),
             self.config.display()
         )
     }
@@ -151,7 +151,7 @@ impl Claim {
         let config = std::fs::canonicalize(config).unwrap_or_else(|_| config.to_owned());
         let me = Holder {
             process: ProcessId::this(),
-            since_unix_s: crate::journal::now_unix_s() as i64,
+            since_unix_s: crate::wall::now_unix_s() as i64,
             cell: domain.name().to_owned(),
             config,
             state_dir: state_dir.to_owned(),
@@ -232,27 +232,6 @@ fn read_holder(path: &Path) -> Option<Holder> {
             return holder;
         }
         std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-/// `12:03:11` today, `2026-12-16 12:03:11` on another day (local time).
-pub(crate) fn local_time(unix_s: i64) -> String {
-    let broken_down = |t: i64| {
-        // SAFETY: localtime_r writes only into the tm it is given.
-        unsafe {
-            let mut tm: libc::tm = std::mem::zeroed();
-            let t = t as libc::time_t;
-            libc::localtime_r(&t, &mut tm);
-            tm
-        }
-    };
-    let tm = broken_down(unix_s);
-    let today = broken_down(crate::journal::now_unix_s() as i64);
-    let time = format!("{:02}:{:02}:{:02}", tm.tm_hour, tm.tm_min, tm.tm_sec);
-    if (tm.tm_year, tm.tm_yday) == (today.tm_year, today.tm_yday) {
-        time
-    } else {
-        format!("{}-{:02}-{:02} {time}", tm.tm_year + 1900, tm.tm_mon + 1, tm.tm_mday)
     }
 }
 
@@ -421,12 +400,5 @@ mod tests {
         drop(other);
         assert!(free_soon(&lock));
         take_soon(domain.domain(), &state);
-    }
-
-    #[test]
-    fn times_of_today_are_clock_times_and_older_ones_carry_their_date() {
-        let now = crate::journal::now_unix_s() as i64;
-        assert_eq!(local_time(now).len(), "12:03:11".len());
-        assert_eq!(local_time(now - 3 * 86_400).len(), "2026-12-16 12:03:11".len());
     }
 }

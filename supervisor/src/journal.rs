@@ -17,7 +17,11 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use sandcell_ipc::msg::ObjectModel;
+
+use crate::config::CellDigest;
 use crate::procfs::ProcessId;
+use crate::wall::now_unix_s;
 
 /// One record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -38,6 +42,10 @@ pub enum Record {
         config: String,
         /// Wall time, s since the Unix epoch.
         unix_s: f64,
+        /// The cell it was begun in: a resume in a changed cell is refused (absent in journals
+        /// of older builds).
+        #[serde(default)]
+        digest: Option<CellDigest>,
     },
     /// The supervisor (re)started work on an unfinished batch.
     Resumed {
@@ -60,6 +68,12 @@ pub enum Record {
         /// The faces still to sand, in the planned order.
         order: Vec<u32>,
     },
+    /// The operator took the part in the gripper as a new one (it was not the part being
+    /// sanded): the object's faces done before do not count for it.
+    NewPart {
+        /// The object.
+        object: u32,
+    },
     /// A face of an object the cell cannot present to the belt: it is not sanded.
     Unreachable {
         /// The object.
@@ -70,6 +84,9 @@ pub enum Record {
         direction: String,
         /// Why the planner cannot reach it, e.g. `θ1 would need −0.26 rad, limit −0.17`.
         reason: String,
+        /// Where the face is on the object (absent in journals of older builds).
+        #[serde(default)]
+        geometry: Option<FaceGeometry>,
     },
     /// A face was sanded once.
     Sanded {
@@ -104,6 +121,10 @@ pub enum Record {
         overexposed_fraction: f64,
         /// Why it failed; empty if it passed.
         reasons: String,
+        /// Where the face is on the object, from the model it was sanded on (absent in journals
+        /// of older builds).
+        #[serde(default)]
+        geometry: Option<FaceGeometry>,
     },
     /// A face is done: passed, or failed on its last attempt (rework).
     FaceDone {
@@ -115,6 +136,10 @@ pub enum Record {
         attempts: u32,
         /// It passed.
         passed: bool,
+        /// Where the face is on the object, from the model it was sanded on (absent in journals
+        /// of older builds): a re-scan may number the faces otherwise.
+        #[serde(default)]
+        geometry: Option<FaceGeometry>,
     },
     /// A service failed and the job recovered (or faulted).
     Incident {
@@ -143,11 +168,123 @@ pub enum Record {
     },
 }
 
-/// The wall time of a record: s since the Unix epoch.
-pub fn now_unix_s() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
+/// A face's plane and extent in the object frame, as a model gave it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FaceGeometry {
+    /// Outward unit normal.
+    pub normal: [f64; 3],
+    /// Plane offset d of n·p = d, m.
+    pub offset_m: f64,
+    /// Centroid, m.
+    pub centroid: [f64; 3],
+    /// Area, m².
+    pub area_m2: f64,
+}
+
+impl FaceGeometry {
+    /// The geometry of a model's face.
+    pub fn of(face: &sandcell_ipc::msg::Face) -> Self {
+        Self {
+            normal: face.normal,
+            offset_m: face.offset_m,
+            centroid: face.centroid,
+            area_m2: face.area_m2,
+        }
+    }
+}
+
+/// The faces of a journal found in a model.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct DoneFaces {
+    /// The model's ids of the faces found.
+    pub found: BTreeSet<u32>,
+    /// How many done faces the journal holds.
+    pub journalled: usize,
+}
+
+/// How far a face of a new scan may lie from a journalled face and still be the same face of
+/// the same part. On a convex part a plane holds one face, so the plane decides: the normals
+/// within 3°, the offsets within 1 mm + 3 × the new model's registration RMS (sanding moves a
+/// face inwards by tenths of a millimetre). The centroid (within 20 mm + 3 × RMS) and the area
+/// (within 50 %) only rule out a plane that another part happens to share, since how much of a
+/// face a scan sees changes both.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FaceTolerance {
+    /// Along the normal, m.
+    pub offset_m: f64,
+    /// Between the normals, rad.
+    pub angle_rad: f64,
+    /// Between the centroids, m.
+    pub centroid_m: f64,
+    /// Of the larger area.
+    pub area_fraction: f64,
+}
+
+impl FaceTolerance {
+    /// The tolerances for a model registered with `registration_rms_m`.
+    pub fn for_registration(registration_rms_m: f64) -> Self {
+        let slack = 3.0 * registration_rms_m.max(0.0);
+        Self {
+            offset_m: 0.001 + slack,
+            angle_rad: 3f64.to_radians(),
+            centroid_m: 0.020 + slack,
+            area_fraction: 0.5,
+        }
+    }
+}
+
+impl FaceGeometry {
+    /// How far `other` is from this face, in tolerances (the largest of the four ratios); `None`
+    /// beyond any of them.
+    pub fn distance(&self, other: &FaceGeometry, tol: &FaceTolerance) -> Option<f64> {
+        let dot: f64 = (0..3).map(|i| self.normal[i] * other.normal[i]).sum();
+        let angle = dot.clamp(-1.0, 1.0).acos();
+        let offset = (self.offset_m - other.offset_m).abs();
+        let centroid =
+            (0..3).map(|i| (self.centroid[i] - other.centroid[i]).powi(2)).sum::<f64>().sqrt();
+        let larger = self.area_m2.max(other.area_m2);
+        let area = if larger > 0.0 { (self.area_m2 - other.area_m2).abs() / larger } else { 0.0 };
+        let ratios = [
+            angle / tol.angle_rad,
+            offset / tol.offset_m,
+            centroid / tol.centroid_m,
+            area / tol.area_fraction,
+        ];
+        let worst = ratios.into_iter().fold(0.0, f64::max);
+        (worst <= 1.0).then_some(worst)
+    }
+}
+
+/// Each journalled face (by its index in `journalled`) found in `model`: one model face for one
+/// journalled face, the closest pairs first; a face without geometry by its id.
+fn match_faces(
+    journalled: &[(u32, Option<FaceGeometry>)],
+    model: &ObjectModel,
+) -> BTreeMap<usize, u32> {
+    let tol = FaceTolerance::for_registration(model.registration_rms_m);
+    let mut pairs = Vec::new();
+    for (i, (id, geometry)) in journalled.iter().enumerate() {
+        match geometry {
+            Some(g) => {
+                for face in model.faces() {
+                    if let Some(d) = g.distance(&FaceGeometry::of(face), &tol) {
+                        pairs.push((d, i, face.face_id));
+                    }
+                }
+            }
+            None if model.face(*id).is_some() => pairs.push((0.0, i, *id)),
+            None => {}
+        }
+    }
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut found = BTreeMap::new();
+    let mut taken = BTreeSet::new();
+    for (_, i, face) in pairs {
+        if !found.contains_key(&i) && taken.insert(face) {
+            found.insert(i, face);
+        }
+    }
+    found
 }
 
 /// What the journal says of the current batch.
@@ -164,6 +301,14 @@ impl Progress {
             && !matches!(self.records.last(), Some(Record::BatchEnded { .. }))
     }
 
+    /// The cell the batch was begun in, if its journal says.
+    pub fn digest(&self) -> Option<&CellDigest> {
+        match self.records.first() {
+            Some(Record::BatchStarted { digest, .. }) => digest.as_ref(),
+            _ => None,
+        }
+    }
+
     /// Objects done.
     pub fn objects_done(&self) -> BTreeSet<u32> {
         self.records
@@ -175,9 +320,20 @@ impl Progress {
             .collect()
     }
 
-    /// Faces of `object` done (passed or marked for rework).
+    /// The records since `object`'s part was last taken as a new one (all, if never).
+    fn part(&self, object: u32) -> &[Record] {
+        let since = self
+            .records
+            .iter()
+            .rposition(|r| matches!(r, Record::NewPart { object: o } if *o == object))
+            .map_or(0, |i| i + 1);
+        &self.records[since..]
+    }
+
+    /// Faces of `object` done (passed or marked for rework), by their ids in the models they
+    /// were sanded on.
     pub fn faces_done(&self, object: u32) -> BTreeSet<u32> {
-        self.records
+        self.part(object)
             .iter()
             .filter_map(|r| match r {
                 Record::FaceDone { object: o, face, .. } if *o == object => Some(*face),
@@ -186,9 +342,66 @@ impl Progress {
             .collect()
     }
 
+    /// The faces of `model` that the batch has done on `object`, found by their geometry (a
+    /// re-scan may number the faces otherwise; a record of an older build, without geometry,
+    /// by its id), and how many done faces the journal holds. Fewer found than journalled: the
+    /// part is not the one that was sanded.
+    pub fn done_in(&self, object: u32, model: &ObjectModel) -> DoneFaces {
+        let journalled: Vec<(u32, Option<FaceGeometry>)> = self
+            .part(object)
+            .iter()
+            .filter_map(|r| match r {
+                Record::FaceDone { object: o, face, geometry, .. } if *o == object => {
+                    Some((*face, *geometry))
+                }
+                _ => None,
+            })
+            .collect();
+        let found = match_faces(&journalled, model);
+        DoneFaces { found: found.into_values().collect(), journalled: journalled.len() }
+    }
+
+    /// The faces of `model` journalled as not reachable on `object`, found by geometry as in
+    /// [`Progress::done_in`].
+    pub fn unreachable_in(&self, object: u32, model: &ObjectModel) -> BTreeSet<u32> {
+        let journalled: Vec<(u32, Option<FaceGeometry>)> = self
+            .part(object)
+            .iter()
+            .filter_map(|r| match r {
+                Record::Unreachable { object: o, face, geometry, .. } if *o == object => {
+                    Some((*face, *geometry))
+                }
+                _ => None,
+            })
+            .collect();
+        match_faces(&journalled, model).into_values().collect()
+    }
+
+    /// Attempts the face `face` of `model` was judged on for `object`: the journal's
+    /// inspections of the same face, found by geometry as in [`Progress::done_in`].
+    pub fn attempts_in(&self, object: u32, face: u32, model: &ObjectModel) -> u32 {
+        let judged: Vec<(u32, Option<FaceGeometry>)> = self
+            .part(object)
+            .iter()
+            .filter_map(|r| match r {
+                Record::Inspected { object: o, face, geometry, .. } if *o == object => {
+                    Some((*face, *geometry))
+                }
+                _ => None,
+            })
+            .collect();
+        // Each inspection on its own: one face is judged once per attempt.
+        judged
+            .iter()
+            .filter(|one| {
+                match_faces(std::slice::from_ref(one), model).values().any(|f| *f == face)
+            })
+            .count() as u32
+    }
+
     /// Faces of `object` journalled as not reachable in this cell.
     pub fn faces_unreachable(&self, object: u32) -> BTreeSet<u32> {
-        self.records
+        self.part(object)
             .iter()
             .filter_map(|r| match r {
                 Record::Unreachable { object: o, face, .. } if *o == object => Some(*face),
@@ -199,7 +412,7 @@ impl Progress {
 
     /// Attempts `face` of `object` was judged on.
     pub fn attempts(&self, object: u32, face: u32) -> u32 {
-        self.records
+        self.part(object)
             .iter()
             .filter(|r| matches!(r, Record::Inspected { object: o, face: f, .. } if *o == object && *f == face))
             .count() as u32
@@ -227,7 +440,7 @@ pub enum JournalError {
     #[error(
         "journal {path} is written by pid {pid} since {}, which still runs: one journal, one \
          writer; stop that process first",
-        crate::claim::local_time(*unix_s as i64)
+        crate::wall::local_time(*unix_s as i64)
     )]
     InUse {
         /// The file.
@@ -387,6 +600,11 @@ pub fn report(records: &[Record]) -> Vec<ObjectReport> {
     let mut forces: BTreeMap<u32, Vec<(f64, f64, f64)>> = BTreeMap::new();
     for record in records {
         match record {
+            // The faces done on another part do not count for the object.
+            Record::NewPart { object } => {
+                objects.remove(object);
+                forces.remove(object);
+            }
             Record::Sanded { object, force_mean_n, force_std_n, duration_s, .. } => {
                 forces.entry(*object).or_default().push((*force_mean_n, *force_std_n, *duration_s));
             }
@@ -408,7 +626,7 @@ pub fn report(records: &[Record]) -> Vec<ObjectReport> {
                     o.rework += 1;
                 }
             }
-            Record::Unreachable { object, face, direction, reason } => {
+            Record::Unreachable { object, face, direction, reason, .. } => {
                 objects
                     .entry(*object)
                     .or_insert_with(|| ObjectReport { object: *object, ..Default::default() })
@@ -491,7 +709,12 @@ mod tests {
     }
 
     fn started() -> Record {
-        Record::BatchStarted { objects: 2, config: "cells/sim.toml".into(), unix_s: 1.0 }
+        Record::BatchStarted {
+            objects: 2,
+            config: "cells/sim.toml".into(),
+            unix_s: 1.0,
+            digest: None,
+        }
     }
 
     fn inspected(face: u32, attempt: u32, passed: bool) -> Record {
@@ -503,6 +726,7 @@ mod tests {
             displacement_mm: -0.2,
             overexposed_fraction: 0.0,
             reasons: String::new(),
+            geometry: None,
         }
     }
 
@@ -518,7 +742,7 @@ mod tests {
                 Record::ObjectStarted { object: 0 },
                 inspected(3, 1, false),
                 inspected(3, 2, true),
-                Record::FaceDone { object: 0, face: 3, attempts: 2, passed: true },
+                Record::FaceDone { object: 0, face: 3, attempts: 2, passed: true, geometry: None },
                 inspected(5, 1, false),
             ] {
                 journal.append(&record).unwrap();
@@ -597,6 +821,56 @@ mod tests {
         );
     }
 
+    fn model(faces: &[(u32, [f64; 3], f64)], rms_m: f64) -> ObjectModel {
+        let mut model = ObjectModel {
+            registration_rms_m: rms_m,
+            face_count: faces.len() as u32,
+            ..Default::default()
+        };
+        for (slot, (id, normal, offset)) in model.faces.iter_mut().zip(faces) {
+            slot.face_id = *id;
+            slot.normal = *normal;
+            slot.offset_m = *offset;
+            slot.centroid = [normal[0] * offset, normal[1] * offset, normal[2] * offset];
+            slot.area_m2 = 0.002;
+        }
+        model
+    }
+
+    fn done(face: u32, model: &ObjectModel) -> Record {
+        Record::FaceDone {
+            object: 0,
+            face,
+            attempts: 1,
+            passed: true,
+            geometry: model.face(face).map(FaceGeometry::of),
+        }
+    }
+
+    #[test]
+    fn done_faces_are_found_in_a_rescan_by_geometry_and_not_on_another_part() {
+        let (x, y, z) = ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]);
+        let first = model(&[(0, x, 0.03), (1, y, 0.03), (2, z, 0.05)], 0.0002);
+        let records = vec![started(), done(0, &first), done(2, &first)];
+        let progress = Progress { records };
+        // The same part scanned again: the faces numbered otherwise, a little off.
+        let rescan = model(&[(0, z, 0.0503), (1, x, 0.0298), (2, y, 0.03)], 0.0003);
+        let found = progress.done_in(0, &rescan);
+        assert_eq!(found, DoneFaces { found: BTreeSet::from([0, 1]), journalled: 2 });
+        // Another part: its top 12 mm higher.
+        let other = model(&[(0, z, 0.062), (1, x, 0.03), (2, y, 0.03)], 0.0003);
+        assert_eq!(progress.done_in(0, &other).found, BTreeSet::from([1]));
+        // A record without geometry (an older build's) by its id.
+        let old =
+            Record::FaceDone { object: 0, face: 1, attempts: 1, passed: true, geometry: None };
+        let progress = Progress { records: vec![started(), old] };
+        assert_eq!(progress.done_in(0, &rescan).found, BTreeSet::from([1]));
+        // The part taken as a new one: nothing done on it.
+        let progress =
+            Progress { records: vec![started(), done(0, &first), Record::NewPart { object: 0 }] };
+        assert_eq!(progress.done_in(0, &first), DoneFaces::default());
+    }
+
     #[test]
     fn a_damaged_line_in_the_middle_is_named() {
         let d = dir("corrupt");
@@ -625,7 +899,7 @@ mod tests {
             inspected(1, 1, false),
             sanded(-26.0, 1.0),
             inspected(1, 2, true),
-            Record::FaceDone { object: 0, face: 1, attempts: 2, passed: true },
+            Record::FaceDone { object: 0, face: 1, attempts: 2, passed: true, geometry: None },
             Record::ObjectDone { object: 0, cell_s: 30.0, wall_s: 3.0 },
         ];
         let lines = report(&records);

@@ -17,6 +17,7 @@ pub mod process;
 pub mod procfs;
 pub mod report;
 pub mod run;
+pub mod wall;
 
 pub use config::CellConfig;
 pub use run::{RunOptions, run};

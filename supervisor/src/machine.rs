@@ -213,6 +213,15 @@ impl Job {
         }
     }
 
+    /// While paused: go on from `state` on resume instead of the step the pause came before
+    /// (a re-scan, once the part in the gripper was changed).
+    pub fn resume_from(&mut self, state: State) {
+        if self.state == State::Paused {
+            self.resume = Some(state);
+            self.rewind_to(state);
+        }
+    }
+
     /// The state.
     pub fn state(&self) -> State {
         self.state

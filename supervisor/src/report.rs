@@ -268,6 +268,11 @@ pub enum Event {
     },
     /// SIGTERM or SIGINT: the job stops and keeps the journal for a resume.
     Stopping,
+    /// The part in the gripper is not the one the journal was sanding: the job pauses.
+    WrongPart {
+        /// Why, with what was found.
+        reason: String,
+    },
     /// The journal cannot be written (a full disk): the job pauses at its next step.
     JournalBlocked {
         /// Why, and what to do.
@@ -392,6 +397,10 @@ impl Event {
             Event::Stopping => {
                 "stopping on request; the journal keeps the batch for a resume".to_owned()
             }
+            Event::WrongPart { reason } => format!(
+                "paused: {reason}; put the part back and `sandcell cell resume` (it is scanned \
+                 again), or `sandcell cell resume --as-new-part` to sand this one as a new part"
+            ),
             Event::JournalBlocked { reason } => {
                 format!("the journal cannot be written, pausing at the next step: {reason}")
             }

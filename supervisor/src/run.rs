@@ -10,7 +10,7 @@ use sandcell_ipc::runtime::{create_node, install_shutdown_flag};
 
 use crate::cell::Cell;
 use crate::claim::Claim;
-use crate::config::{Backend, CellConfig, Clock, DeviceSettings};
+use crate::config::{Backend, CellConfig, CellDigest, Clock, DeviceSettings};
 use crate::journal::{Journal, report};
 use crate::process::{ProcessManager, ProcessSpec};
 use crate::report::{Event, Reporter};
@@ -53,6 +53,11 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     sandcell_ipc::runtime::init_logging_to_file("supervisor", &log)
         .map_err(|e| anyhow::anyhow!("cannot open the supervisor's log {}: {e}", log.display()))?;
     let (journal, progress) = Journal::open(&state_dir.join("journal.jsonl"))?;
+    let digest = config.digest(&options.config)?;
+    let resumed = progress.unfinished() && !options.new_batch;
+    if resumed {
+        check_unchanged(&progress, &digest, &state_dir)?;
+    }
     let shutdown = install_shutdown_flag()?;
     ignore_hangup()?;
     let specs = process_specs(&config, &domain, &options.exe, &state_dir)?;
@@ -71,8 +76,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     if options.paused {
         cell.pause_before_first_step();
     }
-    let resumed = progress.unfinished() && !options.new_batch;
-    let outcome = cell.run_batch(if resumed { Some(progress.records) } else { None });
+    let outcome = cell.run_batch(if resumed { Some(progress.records) } else { None }, digest);
     let (records, mut reporter) = cell.shut_down();
     reporter.emit(Event::Report { objects: report(&records) });
     let journal = state_dir.join("journal.jsonl").display().to_string();
@@ -98,6 +102,31 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         }
         Err(e) => Err(e),
     }
+}
+
+/// Refuses to resume a batch in a cell that changed since the batch began: the journal's
+/// faces and objects would be taken for those of another object or another set-up.
+fn check_unchanged(
+    progress: &crate::journal::Progress,
+    now: &CellDigest,
+    state_dir: &Path,
+) -> anyhow::Result<()> {
+    let Some(began) = progress.digest() else {
+        tracing::warn!(
+            "the journal's batch does not say which cell it was begun in: resumed as is"
+        );
+        return Ok(());
+    };
+    let changes = began.changes(now);
+    if !changes.is_empty() {
+        anyhow::bail!(
+            "the cell changed since its unfinished batch began (journal {}): {}; `sandcell run \
+             --new-batch` starts over, or undo the change to resume the batch",
+            state_dir.join("journal.jsonl").display(),
+            changes.join("; ")
+        );
+    }
+    Ok(())
 }
 
 /// A batch outlives its terminal: a hangup (an SSH session dropped, a terminal window closed)

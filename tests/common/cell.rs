@@ -6,7 +6,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use sandcell_ipc::testing::TestDomain;
-use sandcell_supervisor::journal::Record;
+use sandcell_supervisor::journal::{FaceGeometry, FaceTolerance, Record};
 
 /// A temporary folder with a copy of the quick cell config pointing at the repository's files.
 pub struct CellDir(pub PathBuf);
@@ -42,6 +42,30 @@ impl CellDir {
         let text = std::fs::read_to_string(self.0.join("state/journal.jsonl")).unwrap_or_default();
         text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
     }
+
+    /// Checks a watch-box batch run to its end: every line of the journal whole, one batch,
+    /// each of the 13 faces done once and passed, ended "done".
+    pub fn assert_watch_box_batch_done(&self) {
+        let text = std::fs::read_to_string(self.0.join("state/journal.jsonl")).unwrap();
+        for (i, line) in text.lines().enumerate() {
+            assert!(
+                serde_json::from_str::<Record>(line).is_ok(),
+                "journal line {}: {line:?}",
+                i + 1
+            );
+        }
+        let records = self.journal();
+        let batches = records.iter().filter(|r| matches!(r, Record::BatchStarted { .. })).count();
+        assert_eq!(batches, 1, "one batch: {records:?}");
+        let done = faces_done(&records);
+        let faces = part_faces_done(&records);
+        let mut distinct = faces.clone();
+        distinct.sort_unstable();
+        distinct.dedup();
+        assert_eq!((distinct.len(), faces.len()), (13, 13), "every face once: {done:?}");
+        assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
+        assert!(matches!(records.last(), Some(Record::BatchEnded { how, .. }) if how == "done"));
+    }
 }
 
 impl Drop for CellDir {
@@ -56,6 +80,33 @@ pub fn alive(pid: u32) -> bool {
         Ok(stat) => !stat.rsplit(')').next().is_some_and(|rest| rest.trim_start().starts_with('Z')),
         Err(_) => false,
     }
+}
+
+/// The face of the part a journalled face is, by its geometry: its index in `known`, which
+/// it joins if it is none of them. A re-scan may number the faces otherwise; where a face is
+/// on the part does not change.
+pub fn part_face(geometry: &FaceGeometry, known: &mut Vec<FaceGeometry>) -> usize {
+    let tol = FaceTolerance::for_registration(0.0);
+    if let Some(i) = known.iter().position(|k| k.distance(geometry, &tol).is_some()) {
+        return i;
+    }
+    known.push(*geometry);
+    known.len() - 1
+}
+
+/// The face of the part (see [`part_face`]) of every `face_done` record, in order.
+pub fn part_faces_done(records: &[Record]) -> Vec<usize> {
+    let mut known = Vec::new();
+    records
+        .iter()
+        .filter_map(|r| match r {
+            Record::FaceDone { geometry, .. } => Some(part_face(
+                geometry.as_ref().expect("this build journals where a face is"),
+                &mut known,
+            )),
+            _ => None,
+        })
+        .collect()
 }
 
 /// (face, passed) of every `face_done` record.

@@ -35,11 +35,23 @@ pub fn spawn(domain: &TestDomain, name: &str, args: &[&str]) -> Proc {
 
 /// Like [`spawn`] with the given stdin.
 pub fn spawn_with(domain: &TestDomain, name: &str, args: &[&str], stdin: Stdio) -> Proc {
+    spawn_env(domain, name, args, stdin, &[])
+}
+
+/// Like [`spawn_with`] with more environment variables.
+pub fn spawn_env(
+    domain: &TestDomain,
+    name: &str,
+    args: &[&str],
+    stdin: Stdio,
+    env: &[(&str, &str)],
+) -> Proc {
     let mut command = Command::new(env!("CARGO_BIN_EXE_sandcell"));
     command.args(args).stdin(stdin).stdout(Stdio::piped()).stderr(Stdio::inherit());
     for (key, value) in domain.env() {
         command.env(key, value);
     }
+    command.envs(env.iter().copied());
     command.env("SANDCELL_LOG", "warn");
     let mut child = command.spawn().unwrap_or_else(|e| panic!("spawning {name}: {e}"));
     let stdout: ChildStdout = child.stdout.take().expect("piped stdout");

@@ -515,6 +515,9 @@ wire_enum! {
         /// Serve `device` by `backend` from now on (commissioning); refused while the robot is
         /// in contact.
         Swap = 3 => "swap",
+        /// Go on, the part in the gripper taken as a new one: the faces the journal has done on
+        /// the object are sanded again.
+        ResumeAsNewPart = 4 => "resume as a new part",
     }
 }
 

@@ -14,6 +14,21 @@ pub fn cloud_from_points(points: &[Point]) -> Cloud {
     cloud
 }
 
+/// The faces of `model` in another order drawn from `seed` (reversed, then rotated by `seed`),
+/// each face's id its new index: the same faces as a re-scan that numbers them otherwise.
+pub fn renumber(model: &mut ObjectModel, seed: u64) {
+    let n = model.faces().len();
+    if n < 2 {
+        return;
+    }
+    let shift = (seed % n as u64) as usize;
+    let old: Vec<Face> = model.faces().to_vec();
+    for (i, slot) in model.faces[..n].iter_mut().enumerate() {
+        *slot = old[(2 * n - 1 - i + shift) % n];
+        slot.face_id = i as u32;
+    }
+}
+
 /// The wire form of a model. Faces beyond [`MAX_FACES`] or polygons beyond
 /// [`MAX_POLYGON_VERTICES`] vertices do not fit: the error says so.
 pub fn object_model(model: &Model, model_id: u64, scan_set_id: u64) -> Result<ObjectModel, String> {
@@ -55,4 +70,23 @@ pub fn object_model(model: &Model, model_id: u64, scan_set_id: u64) -> Result<Ob
         out.faces[i] = wire;
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn renumbered_faces_are_the_same_faces_under_other_ids() {
+        let mut model = ObjectModel { face_count: 5, ..ObjectModel::default() };
+        for (i, face) in model.faces[..5].iter_mut().enumerate() {
+            face.face_id = i as u32;
+            face.offset_m = i as f64;
+        }
+        renumber(&mut model, 7);
+        let offsets: Vec<f64> = model.faces().iter().map(|f| f.offset_m).collect();
+        let ids: Vec<u32> = model.faces().iter().map(|f| f.face_id).collect();
+        assert_eq!(ids, [0, 1, 2, 3, 4]);
+        assert_eq!(offsets, [1.0, 0.0, 4.0, 3.0, 2.0]);
+    }
 }

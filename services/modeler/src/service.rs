@@ -13,12 +13,22 @@ use sandcell_ipc::msg::{
 use sandcell_ipc::runtime::{Runtime, RuntimeOptions};
 use sandcell_ipc::services::{MERGED_CLOUD, MODELER_COMMAND, OBJECT_MODEL, SCANNER_CLOUD};
 
-use crate::convert::{cloud_from_points, object_model};
+use crate::convert::{cloud_from_points, object_model, renumber};
 use crate::pipeline::{ModelParams, View, build_model};
 
 /// Arguments of `sandcell service modeler`.
 #[derive(Debug, Args, Clone)]
-pub struct ModelerArgs {}
+pub struct ModelerArgs {
+    /// Number every model's faces in another order, drawn from this seed, instead of the order
+    /// they were fitted in: a re-scan that numbers the faces otherwise (tests of a resumed
+    /// batch). Also given by `$SANDCELL_MODELER_FACE_ORDER`, which a supervisor hands on to
+    /// the modeler it starts.
+    #[arg(long)]
+    pub face_order: Option<u64>,
+}
+
+/// The environment variable of `--face-order`.
+pub const FACE_ORDER_ENV: &str = "SANDCELL_MODELER_FACE_ORDER";
 
 /// The views of the scan set being collected.
 #[derive(Debug, Default)]
@@ -28,7 +38,14 @@ struct ScanSet {
 }
 
 /// Runs the modeler until SIGTERM/SIGINT.
-pub fn run(_args: ModelerArgs) -> anyhow::Result<()> {
+pub fn run(args: ModelerArgs) -> anyhow::Result<()> {
+    let face_order = match (args.face_order, std::env::var(FACE_ORDER_ENV)) {
+        (Some(seed), _) => Some(seed),
+        (None, Ok(text)) if !text.is_empty() => Some(text.parse().map_err(|_| {
+            anyhow::anyhow!("${FACE_ORDER_ENV} = {text:?}: give a whole number (a seed)")
+        })?),
+        _ => None,
+    };
     let domain = Domain::from_env_or(sandcell_ipc::domain::DEFAULT_DOMAIN)?;
     let mut rt = Runtime::start(RuntimeOptions::new("modeler", domain))?;
     let clouds = SCANNER_CLOUD.receiver(&rt.node, 4)?;
@@ -108,6 +125,7 @@ pub fn run(_args: ModelerArgs) -> anyhow::Result<()> {
                         &mut reply,
                         &mut models,
                         &mut merged,
+                        face_order,
                     );
                     if status.is_ok() {
                         next_model_id += 1;
@@ -146,6 +164,7 @@ fn build(
     reply: &mut ModelerReply,
     models: &mut sandcell_ipc::port::Sender<sandcell_ipc::msg::ObjectModel>,
     merged: &mut sandcell_ipc::port::SliceSender<CloudHeader, Point>,
+    face_order: Option<u64>,
 ) -> ReplyStatus {
     let Some(set) = scan_set.as_ref().filter(|s| s.id == asked.scan_set_id) else {
         return ReplyStatus::error(
@@ -173,10 +192,13 @@ fn build(
         Ok(model) => model,
         Err(error) => return ReplyStatus::error(ReplyCode::Failed, &error.to_string()),
     };
-    let wire = match object_model(&model, model_id, set.id) {
+    let mut wire = match object_model(&model, model_id, set.id) {
         Ok(wire) => wire,
         Err(message) => return ReplyStatus::error(ReplyCode::Failed, &message),
     };
+    if let Some(seed) = face_order {
+        renumber(&mut wire, seed);
+    }
     let header = CloudHeader {
         cloud_id: model_id,
         scan_set_id: set.id,

@@ -37,6 +37,11 @@ pub struct SimArgs {
     /// The object file (overrides the config's `object`).
     #[arg(long)]
     pub object: Option<PathBuf>,
+    /// Mount this object file instead of `--object` or the config's: another part put in the
+    /// gripper (commissioning; tests of a batch resumed on the wrong part). Also given by
+    /// `$SANDCELL_SIM_PART`, which a supervisor hands on to the simulator it starts.
+    #[arg(long)]
+    pub part: Option<PathBuf>,
     /// The clock mode (overrides the config's `clock`).
     #[arg(long, value_parser = parse_clock)]
     pub clock: Option<ClockMode>,
@@ -54,6 +59,9 @@ pub struct SimArgs {
     #[arg(long, value_delimiter = ',', default_value = "robot,sensor,scanner", value_parser = parse_device)]
     pub serve: Vec<SimDevice>,
 }
+
+/// The environment variable that names another part for the simulator to mount (`--part`).
+pub const PART_ENV: &str = "SANDCELL_SIM_PART";
 
 /// A device the simulator can serve.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -102,6 +110,10 @@ impl SimArgs {
         };
         if let Some(object) = &self.object {
             config.object = object.clone();
+        }
+        let part = std::env::var_os(PART_ENV).filter(|p| !p.is_empty()).map(PathBuf::from);
+        if let Some(part) = self.part.clone().or(part) {
+            config.object = part;
         }
         if let Some(clock) = self.clock {
             config.clock = clock;

@@ -37,11 +37,12 @@ use sandcell_ipc::services::{
     PLANNER_COMMAND, ROBOT_COMMAND, SCANNER_COMMAND, SENSOR_COMMAND, SUPERVISOR_COMMAND, WRENCH,
 };
 
-use crate::config::CellConfig;
-use crate::journal::{Journal, Record, now_unix_s};
+use crate::config::{CellConfig, CellDigest};
+use crate::journal::{Journal, Record};
 use crate::machine::{Event, Job, Recovery, Role, in_contact, recovery, robot_moves};
 use crate::process::ProcessManager;
 use crate::report::{self, FaceRef, Reporter};
+use crate::wall::now_unix_s;
 
 /// Safe stops in a row (on a face: before its inspection) before the cell faults.
 const MAX_SAFE_STOPS_IN_A_ROW: u32 = 3;
@@ -66,6 +67,8 @@ enum Interrupt {
     Aborted,
     /// SIGTERM/SIGINT: stop, keep the journal for a resume.
     Shutdown,
+    /// The part in the gripper is not the one the journal was sanding; the message says so.
+    WrongPart(String),
 }
 
 type StepResult<T> = Result<T, Interrupt>;
@@ -131,6 +134,9 @@ pub(crate) struct Cell {
     journal_backlog: Vec<Record>,
     /// Why the journal cannot be written now; the job pauses at its next step while it is set.
     journal_blocked: Option<String>,
+    /// Why the job paused for the part in the gripper (not the one the journal was sanding);
+    /// the operator puts the right part back or takes this one as new.
+    wrong_part: Option<String>,
     /// Generation of the sensor's service when it was last biased.
     biased_generation: u64,
     reporter: Reporter,
@@ -185,6 +191,7 @@ impl Cell {
             abort_pending: false,
             journal_backlog: Vec::new(),
             journal_blocked: None,
+            wrong_part: None,
             biased_generation: 0,
             reporter,
         })
@@ -274,7 +281,12 @@ impl Cell {
     // -----------------------------------------------------------------------------------------
     // The batch
 
-    pub(crate) fn run_batch(&mut self, resumed: Option<Vec<Record>>) -> anyhow::Result<State> {
+    /// Runs the batch: a new one begun in the cell of `digest`, or the journal's `resumed`.
+    pub(crate) fn run_batch(
+        &mut self,
+        resumed: Option<Vec<Record>>,
+        digest: CellDigest,
+    ) -> anyhow::Result<State> {
         let objects = self.config.batch.objects;
         let views = sandcell_cell::SCAN_TURNS as u32 + 1;
         match resumed {
@@ -290,8 +302,13 @@ impl Cell {
             }
             None => {
                 let config = self.config_path.display().to_string();
-                self.record(Record::BatchStarted { objects, config, unix_s: now_unix_s() })
-                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                self.record(Record::BatchStarted {
+                    objects,
+                    config,
+                    unix_s: now_unix_s(),
+                    digest: Some(digest),
+                })
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
             }
         }
         if let Err(interrupt) = self.wait_all_ready() {
@@ -433,6 +450,18 @@ impl Cell {
                 self.hold_robot();
                 self.emit(report::Event::Stopping);
                 Ok(Some(state))
+            }
+            // Paused where it is, the robot held: on `resume` the object is scanned again (the
+            // right part put back); `resume --as-new-part` sands this one from the start.
+            Interrupt::WrongPart(reason) => {
+                self.hold_robot();
+                self.incident("supervisor", &reason)?;
+                self.apply(Event::Pause)?;
+                self.job.resume_from(State::Scanning);
+                self.emit(report::Event::WrongPart { reason: reason.clone() });
+                self.wrong_part = Some(reason);
+                self.publish_state(true);
+                Ok(None)
             }
         }
     }

@@ -12,6 +12,7 @@ use sandcell_ipc::msg::{
 
 use super::{Cell, STATE_PERIOD};
 use crate::config::{Backend, Clock};
+use crate::journal::Record;
 use crate::machine::{Event, in_contact, robot_moves};
 use crate::report;
 
@@ -44,7 +45,12 @@ impl Cell {
             face_position: c.face_position,
             face_count: c.faces,
             attempt: c.attempt,
-            fault: MessageText::new(self.journal_blocked.as_deref().unwrap_or(self.job.reason())),
+            fault: MessageText::new(
+                self.journal_blocked
+                    .as_deref()
+                    .or(self.wrong_part.as_deref())
+                    .unwrap_or(self.job.reason()),
+            ),
             ..CellState::default()
         };
         let statuses = self.manager.statuses();
@@ -110,7 +116,21 @@ impl Cell {
             Some(SupervisorOp::Pause) => {
                 out_of_order(format!("nothing to pause in state {}", state.name()))
             }
-            Some(SupervisorOp::Resume) if state == State::Paused => {
+            Some(op @ (SupervisorOp::Resume | SupervisorOp::ResumeAsNewPart))
+                if state == State::Paused =>
+            {
+                if op == SupervisorOp::ResumeAsNewPart {
+                    if self.wrong_part.is_none() {
+                        return out_of_order(
+                            "the job did not pause for the part in the gripper: `resume`"
+                                .to_owned(),
+                        );
+                    }
+                    let object = self.job.cursor().object;
+                    self.record(Record::NewPart { object })
+                        .map_err(|_| (ReplyCode::Failed, "journal".to_owned()))?;
+                }
+                self.wrong_part = None;
                 if !self.flush_journal() {
                     let reason = self.journal_blocked.clone().unwrap_or_default();
                     return Err((ReplyCode::Failed, format!("still paused: {reason}")));
@@ -119,7 +139,7 @@ impl Cell {
                     self.apply(Event::Resume).map_err(|e| (ReplyCode::Failed, e.to_string()))?;
                 Ok(format!("resumed at {}", to.name()))
             }
-            Some(SupervisorOp::Resume) => {
+            Some(SupervisorOp::Resume | SupervisorOp::ResumeAsNewPart) => {
                 out_of_order(format!("not paused (state {})", state.name()))
             }
             Some(SupervisorOp::Abort) if self.job.is_finished() => {

@@ -11,7 +11,7 @@ use sandcell_ipc::msg::{
 };
 
 use super::{Cell, Interrupt, ObjectWork, StepResult};
-use crate::journal::Record;
+use crate::journal::{FaceGeometry, Record};
 use crate::machine::{Event, FaceEnd, Role};
 use crate::report;
 
@@ -96,7 +96,26 @@ impl Cell {
         let reply = self.plan_model()?;
         let object = self.job.cursor().object;
         let progress = crate::journal::Progress { records: self.batch_records.clone() };
-        let done = progress.faces_done(object);
+        // The faces done before, found in this model by where they are on the part (a re-scan
+        // may number them otherwise); not all of them found: another part is in the gripper.
+        let (done, journalled) = match self.work.model.as_deref() {
+            Some(model) => {
+                let done = progress.done_in(object, model);
+                (done.found, done.journalled)
+            }
+            None => {
+                let done = progress.faces_done(object);
+                let journalled = done.len();
+                (done, journalled)
+            }
+        };
+        if done.len() < journalled {
+            return Err(Interrupt::WrongPart(format!(
+                "the part in the gripper is not the one being sanded: {} of {journalled} done \
+                 faces found in its scan",
+                done.len()
+            )));
+        }
         let order: Vec<u32> = reply.order[..reply.face_count as usize]
             .iter()
             .copied()
@@ -105,16 +124,22 @@ impl Cell {
         self.work.order = order.clone();
         // Faces the cell cannot present to the belt are left out, journalled once per object
         // (a resumed batch plans them out again), and reported.
-        let journalled = progress.faces_unreachable(object);
+        let journalled = match self.work.model.as_deref() {
+            Some(model) => progress.unreachable_in(object, model),
+            None => progress.faces_unreachable(object),
+        };
         let mut unreachable = Vec::new();
         for (face, _, reason) in reply.unreachable() {
             let face_ref = self.face_ref(face);
             if !journalled.contains(&face) {
+                let geometry =
+                    self.work.model.as_ref().and_then(|m| m.face(face)).map(FaceGeometry::of);
                 self.record(Record::Unreachable {
                     object,
                     face,
                     direction: face_ref.direction.clone(),
                     reason: reason.to_owned(),
+                    geometry,
                 })?;
             }
             unreachable.push(report::UnreachableFace { face: face_ref, reason: reason.to_owned() });
@@ -139,7 +164,14 @@ impl Cell {
             order: order.clone(),
         })?;
         // A face cut short before a resume goes on with the attempts the journal judged.
-        self.job.set_judged(order.iter().map(|f| progress.attempts(object, *f)).collect());
+        let judged = order
+            .iter()
+            .map(|f| match self.work.model.as_deref() {
+                Some(model) => progress.attempts_in(object, *f, model),
+                None => progress.attempts(object, *f),
+            })
+            .collect();
+        self.job.set_judged(judged);
         let faces = order.len() as u32;
         Ok(Event::Planned { faces })
     }
@@ -280,6 +312,7 @@ impl Cell {
         let result = reply.result;
         let passed = result.verdict() == Some(Verdict::Pass);
         let reasons = describe_reasons(result.fail_reasons);
+        let geometry = self.work.model.as_ref().and_then(|m| m.face(face)).map(FaceGeometry::of);
         self.record(Record::Inspected {
             object: c.object,
             face,
@@ -288,6 +321,7 @@ impl Cell {
             displacement_mm: result.displacement_m * 1e3,
             overexposed_fraction: result.overexposed_fraction,
             reasons: reasons.clone(),
+            geometry,
         })?;
         let face_done = match self.job.face_end(passed) {
             FaceEnd::Passed | FaceEnd::Rework => {
@@ -296,6 +330,7 @@ impl Cell {
                     face,
                     attempts: c.attempt,
                     passed,
+                    geometry,
                 })?;
                 true
             }

@@ -15,9 +15,11 @@ use sandcell_ipc::runtime::ClockMode;
 use serde::Deserialize;
 
 mod devices;
+mod digest;
 mod services;
 
 pub use devices::{Backend, DeviceConfig, DeviceSettings, Devices};
+pub use digest::{CellDigest, FileDigest};
 pub use services::{BUILTINS, REQUIRED_ROLES, RestartPolicy, ServiceConfig};
 
 /// A cell config.
@@ -171,6 +173,31 @@ impl CellConfig {
     /// A path of the config, resolved against the config file's folder.
     pub fn resolve(&self, path: &Path) -> PathBuf {
         if path.is_absolute() { path.to_owned() } else { self.base_dir.join(path) }
+    }
+
+    /// What a batch begun now is begun in: every key of the config `file` this was loaded from
+    /// and every file it names (the object, the services' configs, a scan folder's manifest).
+    pub fn digest(&self, file: &Path) -> Result<CellDigest, ConfigError> {
+        let text = std::fs::read_to_string(file)
+            .map_err(|source| ConfigError::Read { path: file.to_owned(), source })?;
+        let table: toml::Table = toml::from_str(&text)
+            .map_err(|e| ConfigError::Parse { path: file.to_owned(), message: e.to_string() })?;
+        let mut files = BTreeMap::new();
+        if let Some(object) = &self.batch.object_file {
+            files.insert("batch.object-file".to_owned(), self.resolve(object));
+        }
+        for (name, service) in &self.services {
+            if let Some(own) = &service.config {
+                files.insert(format!("services.{name}.config"), self.resolve(own));
+            }
+        }
+        let scanner = &self.devices.scanner;
+        if let Ok(DeviceSettings::Files(folder)) =
+            self.device_settings("scanner", scanner, Backend::Files)
+        {
+            files.insert("devices.scanner.files.folder".to_owned(), folder.join("views.toml"));
+        }
+        Ok(CellDigest::new(&table, &files))
     }
 
     /// The domain in effect: `$SANDCELL_DOMAIN` and `$SANDCELL_IPC_ROOT` over the config's.
