@@ -45,7 +45,9 @@ impl Batch {
     /// done, ended "done"; every contact at 25 N on average. Prints the figures.
     fn check(&self, objects: u32, faces: usize) {
         let r = &self.records;
-        assert!(matches!(r.first(), Some(Record::BatchStarted { .. })), "{:?}", r.first());
+        // The journal's first record names its writer; the batch's first one starts it.
+        let first = r.iter().find(|x| !matches!(x, Record::Opened { .. }));
+        assert!(matches!(first, Some(Record::BatchStarted { .. })), "{first:?}");
         assert!(
             matches!(r.last(), Some(Record::BatchEnded { how, .. }) if how == "done"),
             "{:?}",

@@ -372,7 +372,8 @@ fn a_batch_survives_a_seeded_schedule_of_killed_hung_and_restarted_processes() {
     );
     assert!(records.iter().any(|r| matches!(r, Record::Resumed { .. })), "no resume recorded");
     let done = faces_done(&records);
-    let faces: BTreeSet<u32> = done.iter().map(|(f, _)| *f).collect();
+    // Faces by where they are on the part: a re-scan after a resume may number them otherwise.
+    let faces: BTreeSet<usize> = common::cell::part_faces_done(&records).into_iter().collect();
     assert_eq!(done.len(), 13, "{done:?}");
     assert_eq!(faces.len(), 13, "a face done twice: {done:?}");
     assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
