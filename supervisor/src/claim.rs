@@ -165,7 +165,13 @@ impl Claim {
         })?;
         let lock = domain.supervisor_lock();
         if let Some(root) = lock.parent() {
-            std::fs::create_dir_all(root)
+            // The iceoryx2 root, if this is the domain's first process: private, as iceoryx2
+            // makes it.
+            use std::os::unix::fs::DirBuilderExt;
+            std::fs::DirBuilder::new()
+                .recursive(true)
+                .mode(0o700)
+                .create(root)
                 .map_err(|source| ClaimError::Lock { path: root.to_owned(), source })?;
         }
         let domain_lock = take_lock(&lock, &me, |_| Shared::Domain)?;
@@ -354,6 +360,11 @@ mod tests {
         );
         take_soon(domain.domain(), &state);
         assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
+        let root = domain.domain().root_dir();
+        let mode = std::os::unix::fs::PermissionsExt::mode(
+            &std::fs::metadata(&root).unwrap().permissions(),
+        );
+        assert_eq!(mode & 0o077, 0, "the iceoryx2 root {} is private: {mode:o}", root.display());
     }
 
     #[test]
