@@ -193,6 +193,14 @@ impl FaceGeometry {
     }
 }
 
+/// Which records [`Progress::placed`] picks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Placed {
+    Done,
+    Unreachable,
+    Judged,
+}
+
 /// The faces of a journal found in a model.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct DoneFaces {
@@ -342,21 +350,29 @@ impl Progress {
             .collect()
     }
 
+    /// (face, geometry) of the records of `object`'s part of one kind.
+    fn placed(&self, object: u32, kind: Placed) -> Vec<(u32, Option<FaceGeometry>)> {
+        self.part(object)
+            .iter()
+            .filter_map(|r| match (kind, r) {
+                (Placed::Done, Record::FaceDone { object: o, face, geometry, .. })
+                | (Placed::Unreachable, Record::Unreachable { object: o, face, geometry, .. })
+                | (Placed::Judged, Record::Inspected { object: o, face, geometry, .. })
+                    if *o == object =>
+                {
+                    Some((*face, *geometry))
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
     /// The faces of `model` that the batch has done on `object`, found by their geometry (a
     /// re-scan may number the faces otherwise; a record of an older build, without geometry,
     /// by its id), and how many done faces the journal holds. Fewer found than journalled: the
     /// part is not the one that was sanded.
     pub fn done_in(&self, object: u32, model: &ObjectModel) -> DoneFaces {
-        let journalled: Vec<(u32, Option<FaceGeometry>)> = self
-            .part(object)
-            .iter()
-            .filter_map(|r| match r {
-                Record::FaceDone { object: o, face, geometry, .. } if *o == object => {
-                    Some((*face, *geometry))
-                }
-                _ => None,
-            })
-            .collect();
+        let journalled = self.placed(object, Placed::Done);
         let found = match_faces(&journalled, model);
         DoneFaces { found: found.into_values().collect(), journalled: journalled.len() }
     }
@@ -364,34 +380,14 @@ impl Progress {
     /// The faces of `model` journalled as not reachable on `object`, found by geometry as in
     /// [`Progress::done_in`].
     pub fn unreachable_in(&self, object: u32, model: &ObjectModel) -> BTreeSet<u32> {
-        let journalled: Vec<(u32, Option<FaceGeometry>)> = self
-            .part(object)
-            .iter()
-            .filter_map(|r| match r {
-                Record::Unreachable { object: o, face, geometry, .. } if *o == object => {
-                    Some((*face, *geometry))
-                }
-                _ => None,
-            })
-            .collect();
-        match_faces(&journalled, model).into_values().collect()
+        match_faces(&self.placed(object, Placed::Unreachable), model).into_values().collect()
     }
 
     /// Attempts the face `face` of `model` was judged on for `object`: the journal's
     /// inspections of the same face, found by geometry as in [`Progress::done_in`].
     pub fn attempts_in(&self, object: u32, face: u32, model: &ObjectModel) -> u32 {
-        let judged: Vec<(u32, Option<FaceGeometry>)> = self
-            .part(object)
-            .iter()
-            .filter_map(|r| match r {
-                Record::Inspected { object: o, face, geometry, .. } if *o == object => {
-                    Some((*face, *geometry))
-                }
-                _ => None,
-            })
-            .collect();
         // Each inspection on its own: one face is judged once per attempt.
-        judged
+        self.placed(object, Placed::Judged)
             .iter()
             .filter(|one| {
                 match_faces(std::slice::from_ref(one), model).values().any(|f| *f == face)
