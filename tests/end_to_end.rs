@@ -185,17 +185,22 @@ fn one_watch_box_in_real_time_passes_every_face_or_faults_only_on_the_hosts_real
     let (publishers, reports) =
         common::stray::sim_publishers(&cell.0.join("state/logs/sim.log"), me);
     println!("the stray sent {sent} joint commands; the simulator counted {publishers:?}");
+    // A batch that faulted on this host's real-time limits before the stray began (checked
+    // below) has no stray to judge; the simulator logs its publishers as warnings only when a
+    // stray was among them.
     if sent > 0 {
         assert_eq!(reports, 1, "the stray reported once in the simulator's log");
         let stray = publishers.iter().find(|p| p.0 == me).expect("the stray counted");
         assert!(!stray.1 && stray.2 > 0 && stray.2 <= sent, "{publishers:?}");
+        // The controller's publisher, and a restarted controller's: never the stray's.
+        let obeyed: Vec<u32> = publishers.iter().filter(|p| p.1).map(|p| p.0).collect();
+        assert!(
+            !obeyed.contains(&me) && controller.is_some_and(|c| obeyed.contains(&c)),
+            "the controller ({controller:?}) obeyed, the stray ({me}) not: {publishers:?}"
+        );
+    } else {
+        assert!(!status.success(), "a batch that ran to its end met the stray");
     }
-    // The controller's publisher, and a restarted controller's: never the stray's.
-    let obeyed: Vec<u32> = publishers.iter().filter(|p| p.1).map(|p| p.0).collect();
-    assert!(
-        !obeyed.contains(&me) && controller.is_some_and(|c| obeyed.contains(&c)),
-        "the controller ({controller:?}) obeyed, the stray ({me}) not: {publishers:?}"
-    );
     assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
     let stops: Vec<&str> = batch
         .records
@@ -309,7 +314,8 @@ fn a_face_the_cell_cannot_reach_is_reported_and_every_other_face_passes_across_a
     // Faces by where they are on the part: the unreachable one never sanded, every other once.
     let mut known = vec![*unreachable];
     for r in &records {
-        if let Record::Inspected { geometry: Some(g), .. } = r {
+        if let Record::Inspected { geometry, .. } = r {
+            let g = geometry.as_ref().expect("this build journals where a face is");
             assert_ne!(
                 common::cell::part_face(g, &mut known),
                 0,
