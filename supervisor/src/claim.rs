@@ -94,7 +94,11 @@ pub enum ClaimError {
         pid: i32,
     },
     /// A lock file cannot be created, read or locked.
-    #[error("cannot lock {path}: {source}")]
+    #[error(
+        "cannot lock {path}: {source}; the cell's state folder and the iceoryx2 root must be \
+         writable by this user, and the lock a regular file of this user (remove it if it is \
+         not)"
+    )]
     Lock {
         /// The file.
         path: PathBuf,
@@ -202,8 +206,23 @@ fn take_lock(
         // The previous holder's description stays until this process has the lock.
         .truncate(false)
         .mode(0o600)
+        // A link planted in the lock's place (in a shared root) is never followed, and
+        // another user's file never written.
+        .custom_flags(libc::O_NOFOLLOW)
         .open(path)
         .map_err(io)?;
+    {
+        use std::os::unix::fs::MetadataExt;
+        let meta = file.metadata().map_err(io)?;
+        // SAFETY: geteuid has no preconditions.
+        let uid = unsafe { libc::geteuid() };
+        if !meta.is_file() || meta.uid() != uid {
+            return Err(io(std::io::Error::other(format!(
+                "it is not a regular file of user {uid} (owner {})",
+                meta.uid()
+            ))));
+        }
+    }
     // SAFETY: flock on a file descriptor this function owns; no memory is involved.
     if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
         let error = std::io::Error::last_os_error();
@@ -365,6 +384,19 @@ mod tests {
             &std::fs::metadata(&root).unwrap().permissions(),
         );
         assert_eq!(mode & 0o077, 0, "the iceoryx2 root {} is private: {mode:o}", root.display());
+    }
+
+    #[test]
+    fn a_link_in_the_locks_place_is_never_followed_and_its_target_never_written() {
+        let domain = TestDomain::new("claimlink");
+        let state = temp_dir("link");
+        let victim = state.join("victim.toml");
+        std::fs::write(&victim, "precious = true\n").unwrap();
+        std::os::unix::fs::symlink(&victim, state.join(STATE_LOCK)).unwrap();
+        let error = Claim::take(domain.domain(), &state, Path::new("/cells/a.toml")).unwrap_err();
+        assert!(matches!(error, ClaimError::Lock { .. }), "{error}");
+        assert!(error.to_string().contains("supervisor.lock"), "{error}");
+        assert_eq!(std::fs::read_to_string(&victim).unwrap(), "precious = true\n");
     }
 
     #[test]

@@ -61,11 +61,27 @@ impl CellDigest {
             }
         }
         for (key, was) in &self.files {
-            if let Some(is) = now.files.get(key)
-                && is.path == was.path
-                && is.crc32 != was.crc32
-            {
-                changes.push(format!("{} ({key}) changed since the batch began", is.path));
+            // A key whose own value changed is named above.
+            let same_key = self.keys.get(key) == now.keys.get(key);
+            match now.files.get(key) {
+                Some(is) if is.crc32 != was.crc32 && is.path == was.path => {
+                    changes.push(format!("{} ({key}) changed since the batch began", is.path));
+                }
+                // The same key naming another file (a config copied to another folder beside
+                // other files): only its contents matter.
+                Some(is) if is.crc32 != was.crc32 && same_key => changes.push(format!(
+                    "{key} was {} and is {}, a file with other contents",
+                    was.path, is.path
+                )),
+                None if same_key => {
+                    changes.push(format!("{key} was {}, names no file now", was.path))
+                }
+                _ => {}
+            }
+        }
+        for (key, is) in &now.files {
+            if !self.files.contains_key(key) && self.keys.get(key) == now.keys.get(key) {
+                changes.push(format!("{key} is {}, named no file when the batch began", is.path));
             }
         }
         changes
@@ -97,6 +113,27 @@ mod tests {
                 .map(|(k, p, c)| ((*k).to_owned(), FileDigest { path: (*p).to_owned(), crc32: *c }))
                 .collect(),
         }
+    }
+
+    #[test]
+    fn the_same_key_naming_another_file_is_a_change_only_if_its_contents_differ() {
+        let was = digest(
+            &[("batch.object-file", "\"box.toml\"")],
+            &[("batch.object-file", "/a/box.toml", Some(1))],
+        );
+        let moved = digest(
+            &[("batch.object-file", "\"box.toml\"")],
+            &[("batch.object-file", "/b/box.toml", Some(1))],
+        );
+        assert!(was.changes(&moved).is_empty(), "the same file copied along");
+        let other = digest(
+            &[("batch.object-file", "\"box.toml\"")],
+            &[("batch.object-file", "/b/box.toml", Some(2))],
+        );
+        assert_eq!(
+            was.changes(&other),
+            ["batch.object-file was /a/box.toml and is /b/box.toml, a file with other contents"]
+        );
     }
 
     #[test]
