@@ -92,7 +92,8 @@ fn a_batch_resumed_on_a_rescan_that_numbers_the_faces_otherwise_sands_exactly_th
         }
     }
     for record in &records[resumed..] {
-        if let Record::Inspected { geometry: Some(g), .. } = record {
+        if let Record::Inspected { geometry, .. } = record {
+            let g = geometry.as_ref().expect("this build journals where a face is");
             assert!(
                 !before.iter().any(|(_, _, done)| same_face(done, g)),
                 "a face done before was sanded again: {record:?}"

@@ -71,23 +71,37 @@ impl Drop for Tmpfs {
     }
 }
 
+/// A child of the test, killed (by its pid) and reaped if the test ends before it does.
+struct Reaped(std::process::Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
 #[test]
 fn a_batch_whose_console_closes_and_that_gets_sighup_mid_face_finishes() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let domain = TestDomain::new("hup");
     let cell = CellDir::new("hup");
-    let mut supervisor = Command::new(env!("CARGO_BIN_EXE_sandcell"))
-        .args(["run", "--config", &cell.config()])
-        .envs(domain.env())
-        .env("SANDCELL_LOG", "info")
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut supervisor = Reaped(
+        Command::new(env!("CARGO_BIN_EXE_sandcell"))
+            .args(["run", "--config", &cell.config()])
+            .envs(domain.env())
+            .env("SANDCELL_LOG", "info")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
     // `sandcell run … | head -1`: the reader goes after one line.
     let mut first = String::new();
-    BufReader::new(supervisor.stdout.take().unwrap()).read_line(&mut first).unwrap();
+    BufReader::new(supervisor.0.stdout.take().unwrap()).read_line(&mut first).unwrap();
     assert!(first.starts_with("cell "), "{first}");
 
     // A hangup in the middle of a face.
@@ -97,17 +111,15 @@ fn a_batch_whose_console_closes_and_that_gets_sighup_mid_face_finishes() {
             .is_ok_and(|s| s.state() == Some(JobState::Sanding))
     });
     // SAFETY: plain syscall on the process this test started.
-    assert_eq!(unsafe { libc::kill(supervisor.id() as libc::pid_t, libc::SIGHUP) }, 0);
+    assert_eq!(unsafe { libc::kill(supervisor.0.id() as libc::pid_t, libc::SIGHUP) }, 0);
 
     let deadline = std::time::Instant::now() + Duration::from_secs(600);
     let status = loop {
-        if let Some(status) = supervisor.try_wait().unwrap() {
+        if let Some(status) = supervisor.0.try_wait().unwrap() {
             break status;
         }
-        if std::time::Instant::now() > deadline {
-            let _ = supervisor.kill();
-            panic!("the batch did not end within 600 s");
-        }
+        // A panic here leaves the supervisor to `Reaped`, which kills and reaps it.
+        assert!(std::time::Instant::now() < deadline, "the batch did not end within 600 s");
         std::thread::sleep(Duration::from_millis(50));
     };
     assert!(status.success(), "{status}");
