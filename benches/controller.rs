@@ -54,7 +54,7 @@ fn in_process(seconds: f64) -> (Vec<u64>, Vec<u64>, Vec<Fig11Row>) {
     let mut world = World::new(config, object.clone());
     world.set_state(State { q: station.into(), qd: nalgebra::Vector4::zeros() });
     world.bias_sensor();
-    world.release();
+    world.release().expect("the emergency-stop chain is closed");
     let mut exec = Executor::new(&geometry, &ExecutorParams::default()).expect("executor");
     let limits = &geometry.limits;
     let path = |vias: &[[f64; 4]], velocity: &[f64; 4]| -> Vec<Waypoint> {
@@ -107,6 +107,7 @@ fn in_process(seconds: f64) -> (Vec<u64>, Vec<u64>, Vec<Fig11Row>) {
                 q: state.q,
                 qd: state.qd,
                 braked: false,
+                torque_off: false,
                 wrench: Some((wrench.force, wrench.torque, wrench.stamp.cell_time_ns)),
                 sensor_fault: false,
             };
@@ -192,7 +193,8 @@ fn across_processes(ticks: u64, rt: bool, load: bool) -> ((f64, f64, f64), f64) 
     };
     let sim_arg = sim_config.to_string_lossy().into_owned();
     let max = (ticks + 3000).to_string();
-    let _sim = spawn(&["service", "sim", "--config", &sim_arg, "--max-ticks", &max]);
+    let _sim =
+        spawn(&["service", "sim", "--config", &sim_arg, "--max-ticks", &max, "--machine-ready"]);
     let mut controller_args = vec!["service", "controller"];
     if !rt {
         controller_args.push("--no-realtime");

@@ -42,7 +42,7 @@ fn tick_cost(in_contact: bool, ticks: usize) -> (f64, f64, f64) {
         q[0] += config.geometry.belt.x_m + 1.25e-3 + world.object().coat_m - x;
     }
     world.set_state(State { q: Vector4::from(q), qd: Vector4::zeros() });
-    world.release();
+    world.release().expect("the emergency-stop chain is closed");
     let gravity = config.robot.gravity(&Vector4::from(q));
     let push = if in_contact { 25.0 } else { 0.0 };
     let mut times = Vec::with_capacity(ticks);

@@ -18,8 +18,9 @@ enum Command {
     /// The batch outlives its terminal: SIGHUP (a closed terminal, a dropped SSH session) is
     /// ignored, and a console that cannot be written any more (a closed pipe) is noted in the
     /// supervisor's log; the job goes on. SIGINT (Ctrl-C) and SIGTERM stop it cleanly: the
-    /// robot retracts and brakes, and the journal keeps the batch for the next `run`. A full
-    /// disk under the journal pauses the job with the reason until `sandcell cell resume`.
+    /// robot holds where it is, the process set stops (the drives brake), and the journal keeps
+    /// the batch for the next `run`. A full disk under the journal pauses the job with the
+    /// reason until `sandcell cell resume`.
     Run {
         /// The cell config.
         #[arg(long, default_value = "cells/sim.toml")]
@@ -105,9 +106,12 @@ enum CellCommand {
     },
     /// End the batch (the journal keeps what was done).
     Abort(CellTarget),
+    /// Acknowledge a safety stop (emergency stop, door, air) once its cause is gone, as the
+    /// panel's reset button does; then `resume`.
+    Reset(CellTarget),
     /// Serve a device by another backend (commissioning; refused while in contact).
     Swap {
-        /// robot, sensor or scanner.
+        /// robot, sensor or scanner (io and belt are served by the simulator only so far).
         device: String,
         /// The backend: sim, netft, files.
         backend: String,
@@ -133,10 +137,13 @@ fn cell_command(command: CellCommand) -> anyhow::Result<()> {
             control::command(&cell_domain(&target)?, op, None)?
         }
         CellCommand::Abort(t) => control::command(&cell_domain(&t)?, SupervisorOp::Abort, None)?,
+        CellCommand::Reset(t) => control::command(&cell_domain(&t)?, SupervisorOp::Reset, None)?,
         CellCommand::Swap { device, backend, target } => {
             let device =
                 Device::ALL.iter().copied().find(|d| d.name() == device).ok_or_else(|| {
-                    anyhow::anyhow!("unknown device {device:?}: use robot, sensor or scanner")
+                    anyhow::anyhow!(
+                        "unknown device {device:?}: use robot, sensor, scanner, io or belt"
+                    )
                 })?;
             control::command(&cell_domain(&target)?, SupervisorOp::Swap, Some((device, &backend)))?
         }

@@ -101,3 +101,69 @@ fn a_half_sanded_face_fails_and_says_why() {
     assert!(result.reasons.contains(&FailReason::Overexposed), "{result:?}");
     assert!(result.explain(&params).contains("coat left"));
 }
+
+/// Presses the face against the belt at 25 N (a force servo on x, the robot otherwise at rest)
+/// for `seconds` of cell time, the coat wearing by the world's own contact and Preston's law.
+fn press_face(world: &mut World, seconds: f64) {
+    use sandcell_sim::contact::wear;
+    let face = face_index(world);
+    let normal = world.object().faces[face].normal;
+    // θ2 = π turns the −x face to the belt.
+    let mut q = [0.0, 0.0, 0.0, core::f64::consts::PI];
+    let pose = sandcell_cell::world_from_object(&world.config().geometry, &q);
+    let deepest = world
+        .coat()
+        .face(face)
+        .unwrap()
+        .cells
+        .iter()
+        .map(|c| (pose * (c.centre + normal * c.thickness_m)).x)
+        .fold(f64::MIN, f64::max);
+    let k_e = world.config().geometry.belt.stiffness_n_m;
+    let target = 25.0;
+    q[0] = world.config().geometry.belt.x_m + target / k_e - deepest;
+    let preston = world.config().wear.preston_per_pa;
+    for _ in 0..(seconds * 1000.0) as usize {
+        world.set_state(State { q: Vector4::from(q), qd: Vector4::zeros() });
+        let contact = world.contact().clone();
+        q[0] += (target - contact.normal_force_n) / k_e;
+        wear(world.coat_mut(), &contact.patch, preston, 1e-3);
+    }
+    assert!(world.contact().normal_force_n > 20.0, "the face was pressed: {:?}", world.contact());
+    world.set_state(State { q: Vector4::zeros(), qd: Vector4::zeros() });
+}
+
+#[test]
+fn a_face_pressed_against_a_stopped_belt_is_not_sanded_and_fails() {
+    use sandcell_ipc::msg::{BeltOp, BeltRequest};
+    let params = InspectParams::default();
+    // The belt running: 40 s at 25 N clear the face.
+    let mut running = world();
+    let before = scan(&running, 1);
+    press_face(&mut running, 40.0);
+    let result = inspect(&geometry(&running), &before, &scan(&running, 2), &params).unwrap();
+    assert!(result.passed(), "on the running belt: {}", result.explain(&params));
+
+    // Stopped (and coasted down), the same pressing removes nothing: there is no sliding.
+    let mut stopped = world();
+    let stop = BeltRequest { op: BeltOp::Stop.code(), ..BeltRequest::default() };
+    stopped.belt_request(&stop).unwrap();
+    for _ in 0..2100 {
+        stopped.step();
+    }
+    assert_eq!(stopped.belt_state().frequency_hz, 0.0, "coasted down");
+    stopped.set_state(State { q: Vector4::zeros(), qd: Vector4::zeros() });
+    let before = scan(&stopped, 1);
+    press_face(&mut stopped, 40.0);
+    let face = face_index(&stopped);
+    let coat = stopped.coat().face(face).unwrap();
+    assert_eq!(coat.cleared_fraction(1e-9), 0.0, "nothing removed");
+    let result = inspect(&geometry(&stopped), &before, &scan(&stopped, 2), &params).unwrap();
+    println!("on the stopped belt: {result:?}");
+    assert!(!result.passed());
+    assert!(
+        result.reasons.contains(&FailReason::Overexposed)
+            && result.reasons.contains(&FailReason::NotMoved),
+        "{result:?}"
+    );
+}

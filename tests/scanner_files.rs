@@ -91,7 +91,8 @@ fn a_folder_recorded_from_simulated_views_replays_byte_for_byte() {
     let out = dir.0.to_str().unwrap().to_owned();
 
     // Record: the simulator captures, `scans record` writes the folder.
-    let mut sim = spawn(&domain, "sim", &["service", "sim", "--clock", "lockstep"]);
+    let mut sim =
+        spawn(&domain, "sim", &["service", "sim", "--clock", "lockstep", "--machine-ready"]);
     let mut recorder =
         spawn(&domain, "record", &["scans", "record", "--out", &out, "--count", "4"]);
     recorder.wait_ready();

@@ -70,7 +70,8 @@ fn a_pd_hold_process_keeps_the_robot_still_for_5_s_in_realtime() {
 #[test]
 fn a_capture_request_is_answered_with_one_tagged_cloud_and_bad_requests_are_refused() {
     let domain = TestDomain::new("scan");
-    let mut sim = spawn(&domain, "sim", &["service", "sim", "--clock", "lockstep"]);
+    let mut sim =
+        spawn(&domain, "sim", &["service", "sim", "--clock", "lockstep", "--machine-ready"]);
     {
         let node = create_node("test-supervisor", domain.domain()).unwrap();
         let clouds = SCANNER_CLOUD.receiver(&node, 2).unwrap();

@@ -78,7 +78,8 @@ fn a_batch_survives_operator_commands_and_a_killed_supervisor_and_every_face_pas
     let mut known = Vec::new();
     let mut attempts: BTreeMap<usize, Vec<u32>> = BTreeMap::new();
     for r in &records {
-        if let Record::Inspected { attempt, geometry: Some(g), .. } = r {
+        if let Record::Inspected { attempt, geometry, .. } = r {
+            let g = geometry.as_ref().expect("this build journals where a face is");
             attempts.entry(common::cell::part_face(g, &mut known)).or_default().push(*attempt);
         }
     }
@@ -225,7 +226,13 @@ fn an_unfinished_batch_is_not_resumed_in_a_changed_cell_and_is_once_the_change_i
 }
 
 /// A line of the cell-state text without the heartbeat's age, which changes between two looks.
-fn without_heartbeat_age(line: &str) -> String {
+/// A line of the cell state without what changes from one look to the next: a service's
+/// heartbeat age, the panel's buttons (the feeder presses cycle start every second while a
+/// part waits at the dock).
+fn steady(line: &str) -> String {
+    if line.starts_with("io: ") {
+        return line.replace(" cycle_start", "").replace(" reset", "");
+    }
     match (line.find(" heartbeat "), line.find("  restarts ")) {
         (Some(a), Some(b)) if a < b => format!("{}{}", &line[..a], &line[b..]),
         _ => line.to_owned(),
@@ -258,13 +265,18 @@ fn sandcell_cell_state_and_cellscope_state_print_one_cell_state_text() {
     println!("{sandcell}");
 
     // The same text from both tools, the one of `CellState::describe`.
-    let lines = |text: &str| text.trim_end().lines().map(without_heartbeat_age).collect::<Vec<_>>();
+    let lines = |text: &str| text.trim_end().lines().map(steady).collect::<Vec<_>>();
     assert_eq!(lines(&sandcell), lines(&cellscope));
     assert_eq!(lines(&sandcell), lines(&state.describe()));
     let text = lines(&sandcell);
     assert!(text[0].starts_with("paused: object 1/1, face - ("), "{sandcell}");
-    assert_eq!(text.len(), 1 + state.services().len(), "{sandcell}");
-    for (line, service) in text[1..].iter().zip(state.services()) {
+    // The I/O module and the belt at power-on: the gripper open at the dock (the feeder's part
+    // on it, or soon), the safety circuit closed, no output set, the belt stopped.
+    assert!(text[1].starts_with("io: in: gripper_open "), "{sandcell}");
+    assert!(text[1].ends_with("air_ok estop_closed door_closed; out: -"), "{sandcell}");
+    assert_eq!(text[2], "belt: stopped, 0.0 Hz", "{sandcell}");
+    assert_eq!(text.len(), 3 + state.services().len(), "{sandcell}");
+    for (line, service) in text[3..].iter().zip(state.services()) {
         let words: Vec<&str> = line.split_whitespace().collect();
         assert_eq!(words[..4], [service.name.as_str(), "healthy", "pid", &service.pid.to_string()]);
         assert!(line.ends_with(&format!("restarts {}", service.restarts)), "{line}");

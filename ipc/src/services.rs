@@ -14,11 +14,12 @@ use core::marker::PhantomData;
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::msg::{
-    CellState, CloudHeader, ControllerReply, ControllerRequest, ControllerStatus, DeviceReply,
-    DeviceRequest, Heartbeat, InspectionResult, InspectorReply, InspectorRequest, JointCommand,
-    JointState, MAX_CLOUD_POINTS, MAX_WAYPOINTS, ModelerReply, ModelerRequest, ObjectModel,
-    PlannerReply, PlannerRequest, Point, ScannerReply, ScannerRequest, SensorStatus,
-    SupervisorReply, SupervisorRequest, TrajectoryHeader, Waypoint, WrenchSample,
+    BeltRequest, BeltState, CellState, CloudHeader, ControllerReply, ControllerRequest,
+    ControllerStatus, DeviceReply, DeviceRequest, Heartbeat, InspectionResult, InspectorReply,
+    InspectorRequest, IoRequest, IoState, JointCommand, JointState, MAX_CLOUD_POINTS,
+    MAX_WAYPOINTS, ModelerReply, ModelerRequest, ObjectModel, PlannerReply, PlannerRequest, Point,
+    ScannerReply, ScannerRequest, SensorStatus, SimRequest, SupervisorReply, SupervisorRequest,
+    TrajectoryHeader, Waypoint, WrenchSample,
 };
 
 /// Quality of service of a publish-subscribe service.
@@ -115,6 +116,20 @@ pub const STATE_QOS: PubSubQos = PubSubQos {
     max_slice_len: 1,
 };
 
+/// The I/O module's and the belt's state: 100 Hz and every change. A reader takes every
+/// sample (a button held for 200 ms, an emergency-stop chain open for a moment), so its buffer
+/// holds more than a slice of the supervisor's waits brings in fast lockstep.
+pub const DEVICE_STATE_QOS: PubSubQos = PubSubQos {
+    max_publishers: 2,
+    max_subscribers: 8,
+    max_nodes: 16,
+    history_size: 1,
+    subscriber_max_buffer_size: 512,
+    subscriber_max_borrowed_samples: 2,
+    safe_overflow: true,
+    max_slice_len: 1,
+};
+
 /// Heartbeats: one publisher per process of the cell.
 pub const HEARTBEAT_QOS: PubSubQos = PubSubQos {
     max_publishers: 32,
@@ -199,6 +214,10 @@ pub const WRENCH: Topic<WrenchSample> = Topic::new("sandcell/sensor/wrench", STR
 
 /// The force-sensor driver's link to its sensor (records, losses, silences); hardware drivers only.
 pub const SENSOR_STATUS: Topic<SensorStatus> = Topic::new("sandcell/sensor/status", STATE_QOS);
+/// The I/O module's inputs and outputs (or the simulator's), every 10 ms and on every change.
+pub const IO_STATE: Topic<IoState> = Topic::new("sandcell/io/state", DEVICE_STATE_QOS);
+/// The belt converter's feedback (or the simulator's), every 10 ms and on every change.
+pub const BELT_STATE: Topic<BeltState> = Topic::new("sandcell/belt/state", DEVICE_STATE_QOS);
 /// Point clouds captured by the scanner (or the simulator, or replayed from files).
 pub const SCANNER_CLOUD: SliceTopic<CloudHeader, Point> =
     SliceTopic::new("sandcell/scanner/cloud", CLOUD_QOS);
@@ -241,6 +260,15 @@ pub const ROBOT_COMMAND: Rpc<DeviceRequest, DeviceReply> =
 /// Requests to the force sensor (or the simulator).
 pub const SENSOR_COMMAND: Rpc<DeviceRequest, DeviceReply> =
     Rpc::new("sandcell/sensor/command", COMMAND_QOS);
+
+/// Output requests to the I/O module (or the simulator).
+pub const IO_COMMAND: Rpc<IoRequest, DeviceReply> = Rpc::new("sandcell/io/command", COMMAND_QOS);
+/// Requests to the belt's frequency converter (or the simulator).
+pub const BELT_COMMAND: Rpc<BeltRequest, DeviceReply> =
+    Rpc::new("sandcell/belt/command", COMMAND_QOS);
+/// Drills for the simulator (its surroundings: air, emergency stop, door, feeder, faults);
+/// only the simulator serves it.
+pub const SIM_COMMAND: Rpc<SimRequest, DeviceReply> = Rpc::new("sandcell/sim/command", COMMAND_QOS);
 
 /// Requests to the supervisor (pause, resume, abort, device swap).
 pub const SUPERVISOR_COMMAND: Rpc<SupervisorRequest, SupervisorReply> =
@@ -317,6 +345,8 @@ pub fn catalogue() -> Vec<ServiceInfo> {
         JOINT_COMMAND.info(),
         WRENCH.info(),
         SENSOR_STATUS.info(),
+        IO_STATE.info(),
+        BELT_STATE.info(),
         SCANNER_CLOUD.info(),
         OBJECT_MODEL.info(),
         MERGED_CLOUD.info(),
@@ -332,6 +362,9 @@ pub fn catalogue() -> Vec<ServiceInfo> {
         INSPECTOR_COMMAND.info(),
         ROBOT_COMMAND.info(),
         SENSOR_COMMAND.info(),
+        IO_COMMAND.info(),
+        BELT_COMMAND.info(),
+        SIM_COMMAND.info(),
         SUPERVISOR_COMMAND.info(),
     ]
 }

@@ -12,7 +12,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::{File, OpenOptions};
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -191,6 +191,15 @@ impl FaceGeometry {
             area_m2: face.area_m2,
         }
     }
+
+    /// The geometry of a face of the model if every number of it is finite (a JSON journal
+    /// cannot hold another, and such a face could be found nowhere).
+    pub fn finite(face: &sandcell_ipc::msg::Face) -> Option<Self> {
+        let geometry = Self::of(face);
+        let numbers = geometry.normal.iter().chain(&geometry.centroid);
+        let finite = numbers.chain([&geometry.offset_m, &geometry.area_m2]).all(|v| v.is_finite());
+        finite.then_some(geometry)
+    }
 }
 
 /// Which records [`Progress::placed`] picks.
@@ -258,8 +267,11 @@ impl FaceGeometry {
             centroid / tol.centroid_m,
             area / tol.area_fraction,
         ];
-        let worst = ratios.into_iter().fold(0.0, f64::max);
-        (worst <= 1.0).then_some(worst)
+        // A non-finite ratio (a degenerate face) matches nothing: NaN passes no comparison.
+        if !ratios.iter().all(|r| *r <= 1.0) {
+            return None;
+        }
+        Some(ratios.into_iter().fold(0.0, f64::max))
     }
 }
 
@@ -338,18 +350,6 @@ impl Progress {
         &self.records[since..]
     }
 
-    /// Faces of `object` done (passed or marked for rework), by their ids in the models they
-    /// were sanded on.
-    pub fn faces_done(&self, object: u32) -> BTreeSet<u32> {
-        self.part(object)
-            .iter()
-            .filter_map(|r| match r {
-                Record::FaceDone { object: o, face, .. } if *o == object => Some(*face),
-                _ => None,
-            })
-            .collect()
-    }
-
     /// (face, geometry) of the records of `object`'s part of one kind.
     fn placed(&self, object: u32, kind: Placed) -> Vec<(u32, Option<FaceGeometry>)> {
         self.part(object)
@@ -392,25 +392,6 @@ impl Progress {
             .filter(|one| {
                 match_faces(std::slice::from_ref(one), model).values().any(|f| *f == face)
             })
-            .count() as u32
-    }
-
-    /// Faces of `object` journalled as not reachable in this cell.
-    pub fn faces_unreachable(&self, object: u32) -> BTreeSet<u32> {
-        self.part(object)
-            .iter()
-            .filter_map(|r| match r {
-                Record::Unreachable { object: o, face, .. } if *o == object => Some(*face),
-                _ => None,
-            })
-            .collect()
-    }
-
-    /// Attempts `face` of `object` was judged on.
-    pub fn attempts(&self, object: u32, face: u32) -> u32 {
-        self.part(object)
-            .iter()
-            .filter(|r| matches!(r, Record::Inspected { object: o, face: f, .. } if *o == object && *f == face))
             .count() as u32
     }
 
@@ -479,20 +460,26 @@ impl Journal {
             std::fs::create_dir_all(dir).map_err(io)?;
         }
         let mut progress = Progress::default();
+        // The bytes of the whole records, and whether the last of them lacks its newline (a
+        // line appended by hand, say): the next record must not run on from it.
         let mut valid_len = 0u64;
+        let mut unterminated = false;
         let mut last_writer = None;
         if path.exists() {
-            let reader = BufReader::new(File::open(path).map_err(io)?);
-            let lines: Vec<String> = reader.lines().collect::<Result<_, _>>().map_err(io)?;
+            let text = std::fs::read_to_string(path).map_err(io)?;
+            let lines: Vec<&str> = text.split_inclusive('\n').collect();
             let count = lines.len();
-            for (i, line) in lines.iter().enumerate() {
+            for (i, piece) in lines.iter().enumerate() {
+                let line = piece.strip_suffix('\n').unwrap_or(piece);
                 if line.trim().is_empty() {
-                    valid_len += line.len() as u64 + 1;
+                    valid_len += piece.len() as u64;
+                    unterminated = !piece.ends_with('\n');
                     continue;
                 }
                 match serde_json::from_str::<Record>(line) {
                     Ok(record) => {
-                        valid_len += line.len() as u64 + 1;
+                        valid_len += piece.len() as u64;
+                        unterminated = !piece.ends_with('\n');
                         match record {
                             Record::Opened { writer, unix_s } => {
                                 last_writer = Some((writer, unix_s))
@@ -535,6 +522,10 @@ impl Journal {
             progress.records.clear();
         }
         let mut journal = Self { path: path.to_owned(), file, len: valid_len };
+        if unterminated {
+            journal.file.write_all(b"\n").and_then(|()| journal.file.sync_data()).map_err(io)?;
+            journal.len += 1;
+        }
         journal.append(&Record::Opened { writer: me, unix_s: now_unix_s() })?;
         Ok((journal, progress))
     }
@@ -547,9 +538,15 @@ impl Journal {
         let mut line =
             serde_json::to_string(record).map_err(|e| io(std::io::Error::other(e.to_string())))?;
         line.push('\n');
+        // A partial record an earlier failure could not cut off is cut first: nothing is ever
+        // written after one.
+        if self.file.metadata().map_err(io)?.len() != self.len {
+            self.file.set_len(self.len).map_err(io)?;
+        }
         let written = self.file.write_all(line.as_bytes()).and_then(|()| self.file.sync_data());
         if let Err(error) = written {
-            // Cutting a file shorter needs no free space.
+            // Cutting a file shorter needs no free space; should it fail, the next append
+            // tries again before it writes.
             if let Err(cut) = self.file.set_len(self.len) {
                 tracing::error!(journal = %self.path.display(), %cut, "cannot cut a partial record");
             }
@@ -746,10 +743,36 @@ mod tests {
         }
         let (_, progress) = Journal::open(&path).unwrap();
         assert!(progress.unfinished());
-        assert_eq!(progress.faces_done(0), BTreeSet::from([3]));
-        assert_eq!(progress.attempts(0, 5), 1);
-        assert_eq!(progress.attempts(0, 3), 2);
+        // Records without geometry (as these) are found by their face ids.
+        let model = model(&[(3, [1.0, 0.0, 0.0], 0.03), (5, [0.0, 1.0, 0.0], 0.03)], 0.0);
+        assert_eq!(progress.done_in(0, &model).found, BTreeSet::from([3]));
+        assert_eq!(progress.attempts_in(0, 5, &model), 1);
+        assert_eq!(progress.attempts_in(0, 3, &model), 2);
         assert_eq!(progress.next_object(2), 0);
+    }
+
+    #[test]
+    fn a_record_appended_by_hand_without_its_newline_is_kept_and_the_next_starts_a_line() {
+        let d = dir("handmade");
+        let path = d.0.join("journal.jsonl");
+        {
+            let (mut journal, _) = Journal::open(&path).unwrap();
+            journal.append(&started()).unwrap();
+        }
+        // As an operator appends a line the end of a run printed: no newline after it.
+        let line = serde_json::to_string(&Record::ObjectStarted { object: 0 }).unwrap();
+        let mut file = OpenOptions::new().append(true).open(&path).unwrap();
+        file.write_all(line.as_bytes()).unwrap();
+        drop(file);
+        let (_, progress) = Journal::open(&path).unwrap();
+        assert!(progress.records.iter().any(|r| matches!(r, Record::ObjectStarted { object: 0 })));
+        // Every line whole again, and the file reads back.
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.ends_with('\n') && !text.contains('\0'), "{text:?}");
+        for line in text.lines() {
+            serde_json::from_str::<Record>(line).unwrap_or_else(|e| panic!("{line:?}: {e}"));
+        }
+        Journal::open(&path).unwrap();
     }
 
     #[test]
@@ -841,6 +864,19 @@ mod tests {
             passed: true,
             geometry: model.face(face).map(FaceGeometry::of),
         }
+    }
+
+    #[test]
+    fn a_degenerate_face_matches_nothing_and_is_journalled_without_geometry() {
+        let good = model(&[(0, [1.0, 0.0, 0.0], 0.03)], 0.0);
+        let mut bad = good;
+        bad.faces[0].area_m2 = f64::NAN;
+        let tol = FaceTolerance::for_registration(0.0);
+        let a = FaceGeometry::of(&good.faces[0]);
+        assert_eq!(FaceGeometry::of(&bad.faces[0]).distance(&a, &tol), None);
+        assert_eq!(a.distance(&FaceGeometry::of(&bad.faces[0]), &tol), None);
+        assert_eq!(FaceGeometry::finite(&bad.faces[0]), None);
+        assert_eq!(FaceGeometry::finite(&good.faces[0]), Some(a));
     }
 
     #[test]

@@ -43,7 +43,7 @@ pub struct Cursor {
 pub enum Event {
     /// Begin the batch.
     Start,
-    /// The object is mounted, the sensor biased, the robot at the first scan view.
+    /// The part is taken at the dock, the sensor biased, the robot at the first scan view.
     Homed,
     /// A scan view was captured.
     ViewCaptured,
@@ -400,11 +400,15 @@ pub enum Role {
     Controller,
     /// The inspector.
     Inspector,
+    /// The I/O module (gripper, back plate, safety circuit, panel).
+    Io,
+    /// The belt's converter.
+    Belt,
 }
 
 impl Role {
     /// Every role.
-    pub const ALL: [Self; 7] = [
+    pub const ALL: [Self; 9] = [
         Self::Robot,
         Self::Sensor,
         Self::Scanner,
@@ -412,6 +416,8 @@ impl Role {
         Self::Planner,
         Self::Controller,
         Self::Inspector,
+        Self::Io,
+        Self::Belt,
     ];
 }
 
@@ -447,6 +453,9 @@ pub enum Recovery {
 /// - Planner while planning: plan again. Later the controller holds the published segments;
 ///   the job re-plans when it next needs a segment.
 /// - Inspector while judging: judge again.
+/// - I/O module or belt converter in or near contact (the back plate, the belt): safe stop,
+///   then the face from its transition; elsewhere go on (the job asks them again when it next
+///   needs them).
 pub fn recovery(state: State, role: Role) -> Recovery {
     use Recovery::{Continue, RedoFrom, Retry, SafeStopThen};
     let face =
@@ -464,6 +473,7 @@ pub fn recovery(state: State, role: Role) -> Recovery {
         }
         Role::Planner if state == State::Planning => Retry,
         Role::Inspector if state == State::Inspecting => Retry,
+        Role::Io | Role::Belt if in_contact(state) => SafeStopThen(State::Transition),
         _ => Continue,
     }
 }

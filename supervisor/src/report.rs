@@ -285,6 +285,52 @@ pub enum Event {
         /// The records, one JSON line each, to append to it.
         lines: Vec<String>,
     },
+    /// The gripper closed on the part at the dock.
+    PartTaken {
+        /// The object.
+        object: u32,
+    },
+    /// The gripper opened at the dock, the part left there.
+    PartLeft {
+        /// The object.
+        object: u32,
+    },
+    /// The belt runs at its set-point.
+    BeltAtSpeed {
+        /// The frequency, Hz.
+        frequency_hz: f64,
+        /// Cell time from the start command (or the first look) to at speed, s.
+        after_s: f64,
+    },
+    /// The belt was told to stop.
+    BeltStopped,
+    /// The job paused by itself: what it waited for did not come (a part at the dock, the
+    /// gripper, the belt), or the guard door opened at rest.
+    Held {
+        /// Why, and what to do.
+        reason: String,
+    },
+    /// The safety circuit stopped the cell (emergency stop, door opened while the robot
+    /// worked, air lost): the drives are braked until the cause is gone, reset and resumed.
+    SafetyStop {
+        /// The state it stopped in.
+        state: String,
+        /// Why.
+        reason: String,
+    },
+    /// A safety stop's cause is gone, reset and resumed; the job recovers.
+    SafetyCleared {
+        /// What stopped the cell.
+        reason: String,
+    },
+    /// The belt's converter faulted while the object touched it: the robot retracts, and the
+    /// fault is reset on recovery.
+    BeltFault {
+        /// The converter's fault code.
+        code: u32,
+        /// The state it faulted in.
+        state: String,
+    },
     /// The cell faulted.
     Fault {
         /// Why.
@@ -323,6 +369,28 @@ impl Event {
                 format!("waiting for {} to be ready", services.join(", "))
             }
             Event::AllReady => "every service is ready".to_owned(),
+            Event::PartTaken { object } => {
+                format!("  part {} taken at the dock: the gripper closed on it", object + 1)
+            }
+            Event::PartLeft { object } => {
+                format!("  part {} left at the dock: the gripper is open", object + 1)
+            }
+            Event::BeltAtSpeed { frequency_hz, after_s } => {
+                format!("  belt at speed: {frequency_hz:.1} Hz after {after_s:.1} s")
+            }
+            Event::BeltStopped => "  belt stopped".to_owned(),
+            Event::Held { reason } => {
+                format!("paused: {reason}; then `sandcell cell resume`")
+            }
+            Event::SafetyStop { state, reason } => format!(
+                "SAFETY STOP in {state}: {reason}; the drives are braked until the cause is                  gone, reset (the panel's reset button or `sandcell cell reset`) and                  `sandcell cell resume`"
+            ),
+            Event::SafetyCleared { reason } => {
+                format!("safety stop cleared ({reason}): reset and resumed, recovering")
+            }
+            Event::BeltFault { code, state } => format!(
+                "{state}: the belt's converter faulted (code {code}): the robot retracts; the                  fault is reset on recovery"
+            ),
             Event::Paused { before } => format!("paused before {before}"),
             Event::ObjectStarted { object, objects } => {
                 format!("object {}/{objects}: homing", object + 1)

@@ -77,6 +77,15 @@ impl Proc {
             .unwrap_or_else(|e| panic!("{}: not JSON: {line:?} ({e})", self.name))
     }
 
+    /// The next JSON line on stdout, or `None` if none came within `timeout`.
+    pub fn try_json(&self, timeout: Duration) -> Option<serde_json::Value> {
+        let line = self.lines.recv_timeout(timeout).ok()?;
+        Some(
+            serde_json::from_str(&line)
+                .unwrap_or_else(|e| panic!("{}: not JSON: {line:?} ({e})", self.name)),
+        )
+    }
+
     /// Waits for the `{"ready":true}` line.
     pub fn wait_ready(&self) {
         let line = self.json(Duration::from_secs(20));
@@ -367,7 +376,7 @@ pub fn sand_one_face(
 ) -> (Vec<ControllerReply>, Option<Heartbeat>) {
     let config = PlannerConfigFile::new(&format!("ctl-{clock}"), sand_s);
     let config_arg = config.0.to_string_lossy().into_owned();
-    let mut sim = spawn(domain, "sim", &["service", "sim", "--clock", clock]);
+    let mut sim = spawn(domain, "sim", &["service", "sim", "--clock", clock, "--machine-ready"]);
     let mut planner = spawn(domain, "planner", &["service", "planner", "--config", &config_arg]);
     let mut controller = spawn(domain, "controller", &["service", "controller", "--clock", clock]);
     let mut finals = Vec::new();

@@ -111,10 +111,29 @@ pub struct CellState {
     pub service_count: u32,
     /// Per-service health; only the first `service_count` are valid.
     pub services: [ServiceHealth; MAX_SERVICES],
-    /// Why the cell is in [`JobState::Fault`] or [`JobState::SafeStop`]; empty otherwise.
+    /// Why the cell is in [`JobState::Fault`] or [`JobState::SafeStop`], or what a pause waits
+    /// for; empty otherwise.
     pub fault: MessageText,
-    /// Always 0.
-    pub reserved: u32,
+    /// The I/O module's inputs as the supervisor last saw them ([`super::IoInput`] bits).
+    pub io_inputs: u32,
+    /// The I/O module's outputs ([`super::IoOutput`] bits).
+    pub io_outputs: u32,
+    /// The belt converter's [`super::belt_flags`].
+    pub belt_flags: u32,
+    /// The belt converter's fault code (0: none).
+    pub belt_fault_code: u32,
+    /// [`machine_known`] bits: which of the I/O and belt fields hold a device's state.
+    pub machine_known: u32,
+    /// The belt motor's frequency, Hz.
+    pub belt_frequency_hz: f64,
+}
+
+/// Bits of [`CellState::machine_known`].
+pub mod machine_known {
+    /// `io_inputs` and `io_outputs` are the I/O module's.
+    pub const IO: u32 = 1 << 0;
+    /// The belt fields are the converter's.
+    pub const BELT: u32 = 1 << 1;
 }
 
 impl CellState {
@@ -150,8 +169,8 @@ impl CellState {
     }
 
     /// The cell state for a person, as `sandcell cell state` and `cellscope state` print it: the
-    /// [job line](Self::job_line); the fault, if there is one, on a line of its own; then one
-    /// indented line per service with its name, health, pid (`-`: none), the age of its newest
+    /// [job line](Self::job_line); the fault, if there is one, on a line of its own; the I/O
+    /// module's signals and the belt, once known; then one indented line per service with its name, health, pid (`-`: none), the age of its newest
     /// heartbeat (`-`: none yet) and its restarts. No newline at the end.
     ///
     /// ```text
@@ -165,6 +184,7 @@ impl CellState {
         if !self.fault.as_str().is_empty() {
             lines.push(format!("fault: {}", self.fault.as_str()));
         }
+        lines.extend(self.machine_lines());
         for s in self.services() {
             let pid = if s.pid == 0 { "-".to_owned() } else { s.pid.to_string() };
             let age = if s.heartbeat_age_ms == u32::MAX {
@@ -180,6 +200,32 @@ impl CellState {
             ));
         }
         lines.join("\n")
+    }
+}
+
+impl CellState {
+    /// The I/O module's signals and the belt in words, once the supervisor has seen them:
+    /// `io: in: gripper_closed …; out: …` and `belt: running at speed, 50.0 Hz`.
+    pub fn machine_lines(&self) -> Vec<String> {
+        let mut lines = Vec::new();
+        if self.machine_known & machine_known::IO != 0 {
+            let io = super::IoState {
+                inputs: self.io_inputs,
+                outputs: self.io_outputs,
+                ..super::IoState::default()
+            };
+            lines.push(format!("io: {}", io.describe()));
+        }
+        if self.machine_known & machine_known::BELT != 0 {
+            let belt = super::BeltState {
+                frequency_hz: self.belt_frequency_hz,
+                fault_code: self.belt_fault_code,
+                flags: self.belt_flags,
+                ..super::BeltState::default()
+            };
+            lines.push(format!("belt: {}", belt.status()));
+        }
+        lines
     }
 }
 
@@ -238,6 +284,16 @@ mod tests {
              sim            healthy   pid 4242     heartbeat   12 ms  restarts 0\n  \
              controller     dead      pid -        heartbeat       -  restarts 1"
         );
+        // Once the supervisor has seen the I/O module and the belt, their lines follow the
+        // fault.
+        state.machine_known = machine_known::IO | machine_known::BELT;
+        state.io_inputs = super::super::IoInput::AirOk.bit();
+        state.io_outputs = super::super::IoOutput::CycleLamp.bit();
+        state.belt_flags = super::super::belt_flags::RUNNING;
+        state.belt_frequency_hz = 12.5;
+        let lines: Vec<String> = state.describe().lines().map(str::to_owned).collect();
+        assert_eq!(lines[2], "io: in: air_ok; out: cycle_lamp");
+        assert_eq!(lines[3], "belt: running up, 12.5 Hz");
     }
 
     #[test]

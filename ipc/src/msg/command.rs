@@ -201,6 +201,9 @@ wire_enum! {
         /// Publish a move from `q_start` to view `face_id` of the scan set (0-based), checked
         /// against the scan envelope in place of the object; needs no model or plan.
         ScanView = 4 => "scan_view",
+        /// Publish a move from `q_start` to the docking pose, checked against the scan envelope
+        /// in place of the object; needs no model or plan.
+        Dock = 5 => "dock",
     }
 }
 
@@ -459,9 +462,6 @@ wire_enum! {
         Brake = 1 => "brake",
         /// Drives: release the brake and accept torque commands again.
         Release = 2 => "release",
-        /// Fixture: mount object number `arg` of the batch (simulator: a fresh coated copy of
-        /// the object, placed in the gripper).
-        MountObject = 3 => "mount_object",
         /// Simulator: serve the devices of the [`served_devices`] mask `arg` besides the robot;
         /// a device left out is served by its hardware driver (the supervisor's device swap).
         Serve = 4 => "serve",
@@ -474,6 +474,10 @@ pub mod served_devices {
     pub const SENSOR: u32 = 1 << 0;
     /// The scanner (`scanner/command`, `scanner/cloud`).
     pub const SCANNER: u32 = 1 << 1;
+    /// The I/O module (`io/state`, `io/command`).
+    pub const IO: u32 = 1 << 2;
+    /// The belt's frequency converter (`belt/state`, `belt/command`).
+    pub const BELT: u32 = 1 << 3;
 }
 
 /// A request to a device driver.
@@ -485,7 +489,7 @@ pub struct DeviceRequest {
     pub request_id: u64,
     /// [`DeviceOp`] code.
     pub op: u32,
-    /// Argument of the operation (object number for `MountObject`).
+    /// Argument of the operation (the device mask for `Serve`).
     pub arg: u32,
 }
 
@@ -498,6 +502,71 @@ pub struct DeviceReply {
     pub request_id: u64,
     /// Outcome.
     pub status: ReplyStatus,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Simulator
+
+wire_enum! {
+    /// A drill the simulator is asked to run: what a real cell's surroundings would do to it
+    /// (tests, commissioning, operator training). Only the simulator serves these.
+    pub enum SimOp {
+        /// Hold input `input` (an [`super::IoInput`] code) at `value` (0 or 1) over what the
+        /// simulation says, until released: the air supply lost, the emergency-stop chain
+        /// opened, the guard door opened, a part taken from the dock.
+        HoldInput = 0 => "hold_input",
+        /// Let the simulation drive input `input` again.
+        ReleaseInput = 1 => "release_input",
+        /// Press the panel's button `input` (cycle start or reset) for `value` ms.
+        PressButton = 2 => "press_button",
+        /// Trip the belt's converter with fault code `value` (not 0).
+        BeltFault = 3 => "belt_fault",
+        /// The part feeder: `value` 1 puts the next part on the dock and presses cycle start
+        /// whenever the dock is empty (the default), 0 leaves the dock empty.
+        Feeder = 4 => "feeder",
+        /// The gripper cylinder: `value` 1 jams it (it stays where it is, its end-position
+        /// sensors with it), 0 frees it.
+        JamGripper = 5 => "jam_gripper",
+    }
+}
+
+wire_enum! {
+    /// When a drill takes effect: `delay_ms` of cell time after its condition first holds
+    /// (counted from when the simulator received the request).
+    pub enum SimTrigger {
+        /// From now.
+        Now = 0 => "now",
+        /// From the next moment the object touches the belt.
+        InContact = 1 => "in_contact",
+        /// From the next moment the robot moves (a joint faster than 5 mm/s or 0.01 rad/s) out
+        /// of contact.
+        Moving = 2 => "moving",
+        /// From the next moment the robot is at rest, out of contact, with its drives enabled.
+        AtRest = 3 => "at_rest",
+    }
+}
+
+/// A drill for the simulator; the reply is a [`DeviceReply`], sent when the drill is armed
+/// (it takes effect later when its trigger says so).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("sandcell/SimRequest")]
+pub struct SimRequest {
+    /// Chosen by the caller.
+    pub request_id: u64,
+    /// [`SimOp`] code.
+    pub op: u32,
+    /// The [`super::IoInput`] code the drill concerns (`HoldInput`, `ReleaseInput`,
+    /// `PressButton`); 0 otherwise.
+    pub input: u32,
+    /// The drill's value (see [`SimOp`]).
+    pub value: u32,
+    /// [`SimTrigger`] code.
+    pub trigger: u32,
+    /// Cell time after the trigger, ms.
+    pub delay_ms: u32,
+    /// Always 0.
+    pub reserved: u32,
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -518,6 +587,9 @@ wire_enum! {
         /// Go on, the part in the gripper taken as a new one: the faces the journal has done on
         /// the object are sanded again.
         ResumeAsNewPart = 4 => "resume as a new part",
+        /// Acknowledge a safety stop once its cause is gone (the emergency-stop chain closed,
+        /// the door shut, the air back), as the panel's reset button does; `resume` goes on.
+        Reset = 5 => "reset",
     }
 }
 
@@ -530,6 +602,10 @@ wire_enum! {
         Sensor = 1 => "sensor",
         /// The structured-light scanner.
         Scanner = 2 => "scanner",
+        /// The digital I/O module (gripper, back plate, safety circuit, operator panel).
+        Io = 3 => "io",
+        /// The belt motor's frequency converter.
+        Belt = 4 => "belt",
     }
 }
 

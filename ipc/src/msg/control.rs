@@ -34,6 +34,11 @@ pub mod safety_flags {
     pub const DRIVES_BRAKED: u32 = 1 << 5;
     /// The force sensor reported a fault or saturation while a segment ran.
     pub const SENSOR_FAULT: u32 = 1 << 6;
+    /// The safety circuit cut the drives' torque (the emergency-stop chain opened), running
+    /// or not.
+    pub const SAFE_TORQUE_OFF: u32 = 1 << 7;
+    /// How [`describe`] names [`SAFE_TORQUE_OFF`].
+    pub const SAFE_TORQUE_OFF_TEXT: &str = "safe torque off (emergency stop)";
 
     /// The flags in words, comma-separated ("none" for 0).
     pub fn describe(bits: u32) -> String {
@@ -45,6 +50,7 @@ pub mod safety_flags {
             (NON_FINITE, "non-finite value"),
             (DRIVES_BRAKED, "drives braked"),
             (SENSOR_FAULT, "sensor fault"),
+            (SAFE_TORQUE_OFF, SAFE_TORQUE_OFF_TEXT),
         ];
         let words: Vec<&str> =
             names.iter().filter(|(bit, _)| bits & bit != 0).map(|(_, name)| *name).collect();

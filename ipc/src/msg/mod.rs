@@ -11,12 +11,14 @@
 
 pub(crate) mod codes;
 
+mod belt;
 mod cell;
 mod cloud;
 mod command;
 mod control;
 mod heartbeat;
 mod inspection;
+mod io;
 mod model;
 mod robot;
 mod sensor;
@@ -24,12 +26,14 @@ mod stamp;
 mod text;
 mod trajectory;
 
+pub use belt::*;
 pub use cell::*;
 pub use cloud::*;
 pub use command::*;
 pub use control::*;
 pub use heartbeat::*;
 pub use inspection::*;
+pub use io::*;
 pub use model::*;
 pub use robot::*;
 pub use sensor::*;
@@ -120,6 +124,8 @@ wire!(
     InspectionResult,
     CellState,
     Heartbeat,
+    IoState,
+    BeltState,
 );
 
 #[cfg(test)]
@@ -181,7 +187,7 @@ mod layout_tests {
             ControllerStatus => (152, 8, "sandcell/ControllerStatus"),
             InspectionResult => (96, 8, "sandcell/InspectionResult"),
             ServiceHealth => (52, 4, "sandcell/ServiceHealth"),
-            CellState => (1_160, 8, "sandcell/CellState"),
+            CellState => (1_184, 8, "sandcell/CellState"),
             Heartbeat => (352, 8, "sandcell/Heartbeat"),
             ReplyStatus => (264, 4, "sandcell/ReplyStatus"),
             ScannerRequest => (40, 8, "sandcell/ScannerRequest"),
@@ -199,6 +205,11 @@ mod layout_tests {
             DeviceReply => (272, 8, "sandcell/DeviceReply"),
             SupervisorRequest => (56, 8, "sandcell/SupervisorRequest"),
             SupervisorReply => (280, 8, "sandcell/SupervisorReply"),
+            IoState => (40, 8, "sandcell/IoState"),
+            IoRequest => (24, 8, "sandcell/IoRequest"),
+            BeltState => (48, 8, "sandcell/BeltState"),
+            BeltRequest => (24, 8, "sandcell/BeltRequest"),
+            SimRequest => (32, 8, "sandcell/SimRequest"),
         }
     }
 
@@ -241,7 +252,8 @@ mod layout_tests {
                 fail_reasons },
             ServiceHealth { name, heartbeat_age_ms, pid, health, restarts },
             CellState { stamp, state, view_index, view_count, object_index, object_count, face_id,
-                face_position, face_count, attempt, service_count, services, fault, reserved },
+                face_position, face_count, attempt, service_count, services, fault, io_inputs,
+                io_outputs, belt_flags, belt_fault_code, machine_known, belt_frequency_hz },
             Heartbeat { stamp, ticks, deadline_misses, max_tick_ns, service, pid, state, fault },
             ReplyStatus { code, message },
             ScannerRequest { request_id, scan_set_id, op, purpose, view_index, view_count, face_id,
@@ -263,6 +275,11 @@ mod layout_tests {
             DeviceReply { request_id, status },
             SupervisorRequest { request_id, op, device, backend, reserved },
             SupervisorReply { request_id, state, status, reserved },
+            IoState { stamp, inputs, outputs, link, reserved },
+            IoRequest { request_id, op, mask, values, reserved },
+            BeltState { stamp, setpoint_hz, frequency_hz, fault_code, flags },
+            BeltRequest { request_id, setpoint_hz, op, reserved },
+            SimRequest { request_id, op, input, value, trigger, delay_ms, reserved },
         }
     }
 
@@ -280,5 +297,10 @@ mod layout_tests {
         }
         assert_eq!(UnreachableCode::from_code(UnreachableCode::ALL.len() as u32), None);
         assert_eq!(JobState::Sanding.name(), "sanding");
+        for input in IoInput::ALL {
+            assert_eq!(IoInput::from_code(input.code()), Some(*input));
+            assert!(input.bit() != 0 && input.code() < 32);
+        }
+        assert_eq!(IoOutput::from_code(IoOutput::ALL.len() as u32), None);
     }
 }

@@ -22,6 +22,10 @@ pub mod drive_flags {
     pub const AT_LIMIT: u32 = 1 << 2;
     /// At least one commanded torque was saturated this tick.
     pub const SATURATED: u32 = 1 << 3;
+    /// The safety circuit has cut the drives' torque (safe torque off: the emergency-stop
+    /// chain is open); the brakes hold, whatever is commanded, until the chain is closed and
+    /// the drives are released.
+    pub const SAFE_TORQUE_OFF: u32 = 1 << 4;
 }
 
 /// One sample of the robot's measured joint state, published by the drive (real or simulated)

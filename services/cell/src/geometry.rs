@@ -51,7 +51,8 @@ impl JointLimits {
 pub struct Belt {
     /// World x of the belt surface at rest, m.
     pub x_m: f64,
-    /// Belt surface speed, m/s (moving −z).
+    /// Belt surface speed at the converter's rated frequency, m/s (moving −z); the speed is
+    /// proportional to the motor frequency.
     pub speed_m_s: f64,
     /// Back-plate stiffness k_e, N/m.
     pub stiffness_n_m: f64,
@@ -116,6 +117,9 @@ pub struct CellGeometry {
     pub scanner: ScannerMount,
     /// The fixed bodies the object must not run into, in W.
     pub bodies: CellBodies,
+    /// The docking pose, where the gripper takes a part from the dock and leaves it there
+    /// sanded [m, m, rad, rad]; by default the scan station's x and y, upright, unturned.
+    pub dock_pose: Joints,
 }
 
 /// The bodies of the default belt and scanner.
@@ -135,6 +139,7 @@ impl Default for CellGeometry {
             belt: Belt::default(),
             scanner: ScannerMount::default(),
             bodies: CellBodies::default(),
+            dock_pose: [0.0, 0.0, 0.0, 0.0],
         }
     }
 }
@@ -192,6 +197,13 @@ impl CellGeometry {
                     return err(&format!("{key}[{j}]"), value.to_string(), "a positive number");
                 }
             }
+        }
+        if !self.limits.contains(&self.dock_pose) {
+            return err(
+                "dock-pose",
+                format!("{:?}", self.dock_pose),
+                "a pose within the joint limits",
+            );
         }
         let belt = &self.belt;
         for (key, value) in [

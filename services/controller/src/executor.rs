@@ -169,6 +169,8 @@ pub struct Inputs {
     pub qd: [f64; JOINTS],
     /// The drives report that they are braked.
     pub braked: bool,
+    /// The drives report that the safety circuit cut their torque (safe torque off).
+    pub torque_off: bool,
     /// The newest wrench: force and torque in the tool frame, and its cell time (ns); `None`
     /// before the first.
     pub wrench: Option<([f64; 3], [f64; 3], u64)>,
@@ -365,7 +367,11 @@ impl Executor {
         if self.stopped != 0 {
             return (self.braking(), None);
         }
-        // Safety first.
+        // Safety first. Without torque the drives take no command: the controller stops
+        // commanding torque at once, running a segment or holding.
+        if inputs.torque_off {
+            return self.safe_stop(stop::SAFE_TORQUE_OFF, now);
+        }
         if inputs.braked && self.running.is_some() {
             return self.safe_stop(stop::DRIVES_BRAKED, now);
         }
@@ -535,6 +541,7 @@ mod tests {
             q,
             qd: [0.0; 4],
             braked: false,
+            torque_off: false,
             wrench: Some((force, [0.0; 3], t_ns)),
             sensor_fault: false,
         }
@@ -588,8 +595,13 @@ mod tests {
         let g = CellGeometry::default();
         let params = ExecutorParams::default();
         let q = [0.2, 0.0, 0.0, 0.0];
-        let cases: [(Inputs, u32); 4] = [
+        let cases: [(Inputs, u32); 5] = [
             (inputs(q, 10_000_000, [-90.0, 0.0, 0.0]), stop::FORCE_LIMIT),
+            // Safe torque off stops a hold too.
+            (
+                Inputs { braked: true, torque_off: true, ..inputs(q, 10_000_000, [0.0; 3]) },
+                stop::SAFE_TORQUE_OFF,
+            ),
             (inputs([f64::NAN, 0.0, 0.0, 0.0], 10_000_000, [0.0; 3]), stop::NON_FINITE),
             (inputs([0.9, 0.0, 0.0, 0.0], 10_000_000, [0.0; 3]), stop::JOINT_LIMIT),
             (

@@ -147,6 +147,7 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
                 q: state.q,
                 qd: state.qd,
                 braked: state.drive_flags & drive_flags::BRAKED != 0,
+                torque_off: state.drive_flags & drive_flags::SAFE_TORQUE_OFF != 0,
                 wrench,
                 sensor_fault,
             };

@@ -23,7 +23,7 @@ fn world(q: [f64; 4]) -> World {
     let mut world = World::new(SimConfig::default(), object);
     world.set_state(State { q: Vector4::from(q), qd: Vector4::zeros() });
     world.bias_sensor();
-    world.release();
+    world.release().expect("the emergency-stop chain is closed");
     world
 }
 

@@ -45,7 +45,7 @@ impl Cell {
         let mut world = World::new(SimConfig::default(), object.clone());
         world.set_state(State { q: start.into(), qd: nalgebra::Vector4::zeros() });
         world.bias_sensor();
-        world.release();
+        world.release().expect("the emergency-stop chain is closed");
         let exec = Executor::new(&config.geometry, &ExecutorParams::default()).unwrap();
         Self { world, exec, plan, object, stall_wrench: false, last_wrench: None, contact_s: 5.0 }
     }
@@ -93,6 +93,7 @@ impl Cell {
             q: state.q,
             qd: state.qd,
             braked: state.drive_flags & sandcell_ipc::msg::drive_flags::BRAKED != 0,
+            torque_off: state.drive_flags & sandcell_ipc::msg::drive_flags::SAFE_TORQUE_OFF != 0,
             wrench: self.last_wrench,
             sensor_fault: false,
         };

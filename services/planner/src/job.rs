@@ -519,15 +519,34 @@ pub fn scan_view_segment(
     let geometry = &config.geometry;
     let views = geometry.scan_views(sandcell_cell::SCAN_TURNS);
     let goal = *views.get(view).ok_or(PlanError::UnknownView { view, views: views.len() })?;
+    envelope_move(config, from, &goal, format!("to scan view {view}"))
+}
+
+/// The move from `from` to the docking pose (`geometry.dock-pose`), where the gripper takes
+/// and leaves the parts; checked against the scan envelope like a scan view's, so it is safe
+/// with a part in the gripper or none.
+pub fn dock_segment(config: &PlannerConfig, from: &Joints) -> Result<Segment, PlanError> {
+    config.validate()?;
+    envelope_move(config, from, &config.geometry.dock_pose, "to the dock".to_owned())
+}
+
+/// A collision-free move `what` from `from` to `goal`, every body checked against the scan
+/// envelope in place of the object.
+fn envelope_move(
+    config: &PlannerConfig,
+    from: &Joints,
+    goal: &Joints,
+    what: String,
+) -> Result<Segment, PlanError> {
+    let geometry = &config.geometry;
     let model = CollisionModel::new(
         geometry,
         &config.scan_envelope.corners(),
         config.margin_m,
         config.contact_margin_m,
     )?;
-    let what = format!("to scan view {view}");
     let transition = Planner::new(&model, config.transition)
-        .plan(from, &goal)
+        .plan(from, goal)
         .map_err(|error| PlanError::Transition { what, error: Box::new(error) })?;
     let samples = time_scale(
         &transition.vias,

@@ -18,7 +18,9 @@ use sandcell_ipc::runtime::{Runtime, RuntimeOptions};
 use sandcell_ipc::services::{OBJECT_MODEL, PLANNER_COMMAND, TRAJECTORY};
 
 use crate::config::{ContactConfig, PlannerConfig};
-use crate::job::{JobFace, JobPlan, PlanError, Segment, SegmentKind, job_face, scan_view_segment};
+use crate::job::{
+    JobFace, JobPlan, PlanError, Segment, SegmentKind, dock_segment, job_face, scan_view_segment,
+};
 use crate::reach::Unreachable;
 
 const _: () = assert!(crate::config::MAX_FEED_POINTS == MAX_FEED_POINTS);
@@ -113,19 +115,26 @@ pub fn run(args: PlannerArgs) -> anyhow::Result<()> {
                         &mut reply,
                     )
                 }),
-                Some(PlannerOp::ScanView) => {
-                    let view = usize::try_from(asked.face_id).map_err(|_| {
-                        Refusal(
-                            ReplyCode::InvalidRequest,
-                            format!(
-                                "scan view {} does not exist: views are 0-based",
-                                asked.face_id
-                            ),
-                        )
-                    });
-                    view.and_then(|view| {
-                        let segment =
-                            scan_view_segment(&config, &asked.q_start, view).map_err(failed)?;
+                // Moves made before any model: to a scan view, to the dock.
+                Some(op @ (PlannerOp::ScanView | PlannerOp::Dock)) => {
+                    let segment = if op == PlannerOp::Dock {
+                        dock_segment(&config, &asked.q_start).map_err(failed)
+                    } else {
+                        usize::try_from(asked.face_id)
+                            .map_err(|_| {
+                                Refusal(
+                                    ReplyCode::InvalidRequest,
+                                    format!(
+                                        "scan view {} does not exist: views are 0-based",
+                                        asked.face_id
+                                    ),
+                                )
+                            })
+                            .and_then(|view| {
+                                scan_view_segment(&config, &asked.q_start, view).map_err(failed)
+                            })
+                    };
+                    segment.and_then(|segment| {
                         let plan_id = current.as_ref().map_or(0, |c| c.plan_id);
                         publish(
                             &mut trajectories,

@@ -6,6 +6,7 @@ use sandcell_cell::CellGeometry;
 use sandcell_ipc::runtime::{ClockMode, RealtimeConfig};
 use serde::{Deserialize, Serialize};
 
+use crate::devices::{ConverterParams, CylinderParams, DeviceParams, FeederParams};
 use crate::dynamics::RobotParams;
 use crate::scanner::ScannerParams;
 
@@ -105,6 +106,44 @@ pub struct SimConfig {
     pub scanner: ScannerParams,
     /// Material removal.
     pub wear: WearParams,
+    /// The gripper's cylinder (travel time).
+    pub gripper: CylinderParams,
+    /// The back plate behind the belt.
+    pub back_plate: BackPlateParams,
+    /// The belt motor's frequency converter.
+    pub converter: ConverterParams,
+    /// The part feeder at the dock.
+    pub feeder: FeederParams,
+}
+
+/// The back plate behind the belt: a pneumatic cylinder.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
+pub struct BackPlateParams {
+    /// Time for a full stroke, ms.
+    pub travel_ms: u64,
+    /// How far the retracted plate sits behind the belt, m: a face pressed against the
+    /// unbacked belt meets no stiffness until it is this deep.
+    pub stroke_m: f64,
+}
+
+impl Default for BackPlateParams {
+    fn default() -> Self {
+        Self { travel_ms: CylinderParams::default().travel_ms, stroke_m: 0.01 }
+    }
+}
+
+impl SimConfig {
+    /// The parameters of the machine's devices besides the robot.
+    pub fn devices(&self) -> DeviceParams {
+        DeviceParams {
+            gripper: self.gripper.clone(),
+            back_plate: CylinderParams { travel_ms: self.back_plate.travel_ms },
+            back_plate_stroke_m: self.back_plate.stroke_m,
+            converter: self.converter.clone(),
+            feeder: self.feeder.clone(),
+        }
+    }
 }
 
 impl Default for SimConfig {
@@ -121,6 +160,10 @@ impl Default for SimConfig {
             sensor: SensorParams::default(),
             scanner: ScannerParams::default(),
             wear: WearParams::default(),
+            gripper: CylinderParams::default(),
+            back_plate: BackPlateParams::default(),
+            converter: ConverterParams::default(),
+            feeder: FeederParams::default(),
         }
     }
 }
@@ -189,6 +232,27 @@ impl SimConfig {
         if self.drive.watchdog_ms == 0 {
             return Err("drive.watchdog-ms = 0: give at least 1".into());
         }
+        for (key, ms) in [
+            ("gripper.travel-ms", self.gripper.travel_ms),
+            ("back-plate.travel-ms", self.back_plate.travel_ms),
+            ("feeder.start-press-ms", self.feeder.start_press_ms),
+        ] {
+            if ms == 0 {
+                return Err(format!("{key} = 0: give at least 1"));
+            }
+        }
+        positive("back-plate.stroke-m", self.back_plate.stroke_m)?;
+        let c = &self.converter;
+        positive("converter.rated-hz", c.rated_hz)?;
+        positive("converter.ramp-s", c.ramp_s)?;
+        positive("converter.coast-s", c.coast_s)?;
+        positive("converter.at-speed-band-hz", c.at_speed_band_hz)?;
+        if !(c.max_hz.is_finite() && c.max_hz >= c.rated_hz) {
+            return Err(format!(
+                "converter.max-hz = {}: give at least converter.rated-hz ({})",
+                c.max_hz, c.rated_hz
+            ));
+        }
         if !(0.0..0.5).contains(&self.scanner.outlier_fraction) {
             return Err(format!(
                 "scanner.outlier-fraction = {}: give 0..0.5",
@@ -209,6 +273,12 @@ mod tests {
         assert!(error.contains("preston"), "{error}");
         let config: SimConfig = toml::from_str("[drive]\nsubsteps = 0").unwrap();
         assert!(config.validate().unwrap_err().contains("drive.substeps"));
+        let config: SimConfig = toml::from_str("[gripper]\ntravel-ms = 0").unwrap();
+        assert!(config.validate().unwrap_err().contains("gripper.travel-ms"));
+        let config: SimConfig = toml::from_str("[converter]\nramp-s = -1.0").unwrap();
+        assert!(config.validate().unwrap_err().contains("converter.ramp-s"));
+        let config: SimConfig = toml::from_str("[converter]\nmax-hz = 40.0").unwrap();
+        assert!(config.validate().unwrap_err().contains("converter.max-hz"));
         let config: SimConfig = toml::from_str("clock = \"lockstep\"\nseed = 7").unwrap();
         assert_eq!(config.seed, 7);
         assert!(config.validate().is_ok());

@@ -1,7 +1,7 @@
 //! # sandcell-sim: the cell simulator, the embedded default hardware
 //!
 //! One process that owns the physical world and publishes exactly the services a real robot
-//! drive, force sensor and scanner publish: joint state and wrench at 1 kHz, clouds on request;
+//! drive, force sensor, scanner, I/O module and belt converter publish: joint state and wrench at 1 kHz, clouds on request;
 //! it takes joint commands and device requests. No consumer can tell it from real hardware.
 //!
 //! - [`dynamics`]: the robot's Lagrangian dynamics, friction, hard stops, RK4;
@@ -9,12 +9,15 @@
 //! - [`coat`]: the lacquer coat grid of every face;
 //! - [`scanner`]: the structured-light scanner (ray casting, noise, overexposure);
 //! - [`object`]: objects from half-space TOML or convex PLY files;
+//! - [`devices`]: the gripper, the back plate, the belt's converter, the safety circuit, the
+//!   operator panel and the part feeder, and the drills that change them;
 //! - [`world`]: all of it advanced tick by tick, without IPC;
 //! - [`service`]: the process: clocks (realtime, lockstep), watchdog, ports.
 
 pub mod coat;
 pub mod config;
 pub mod contact;
+pub mod devices;
 pub mod dynamics;
 pub mod object;
 pub mod scanner;

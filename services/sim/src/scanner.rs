@@ -103,6 +103,8 @@ enum Hit {
 /// The fixture and background, in their own frames.
 struct Scene<'a> {
     object: &'a Object,
+    /// The gripper holds the object (else the scanner sees the empty gripper).
+    held: bool,
     coat: &'a Coat,
     world_from_object: Isometry3<f64>,
     fixtures: Vec<(Cuboid, Isometry3<f64>)>,
@@ -170,12 +172,14 @@ impl Scanner {
         Point3::from(self.mount.position)
     }
 
-    /// Captures one view of `object` (posed by `world_from_object`, coated by `coat`). The
-    /// noise is drawn from `seed` and `capture`, row by row, so the result does not depend on
-    /// how many threads render it. Points are in W.
+    /// Captures one view of `object` (posed by `world_from_object`, coated by `coat`) in the
+    /// gripper, or of the empty gripper unless `held`. The noise is drawn from `seed` and
+    /// `capture`, row by row, so the result does not depend on how many threads render it.
+    /// Points are in W.
     pub fn capture(
         &self,
         object: &Object,
+        held: bool,
         coat: &Coat,
         world_from_object: &Isometry3<f64>,
         seed: u64,
@@ -183,6 +187,7 @@ impl Scanner {
     ) -> (Vec<Point>, CaptureStats) {
         let scene = Scene {
             object,
+            held,
             coat,
             world_from_object: *world_from_object,
             fixtures: fixture_boxes(object, world_from_object),
@@ -265,7 +270,11 @@ impl Scanner {
                     best = Some((t, n, kind));
                 }
             };
-            let object_hit = cast(&scene.object.mesh, hull_pose, &origin, &dir, p.max_range_m);
+            let object_hit = if scene.held {
+                cast(&scene.object.mesh, hull_pose, &origin, &dir, p.max_range_m)
+            } else {
+                None
+            };
             if let Some((_, n)) = object_hit {
                 let local_n = hull_pose.rotation.inverse() * n;
                 consider(object_hit, Hit::Object(scene.object.face_by_normal(&local_n)));

@@ -1,5 +1,6 @@
-//! The simulator process: the world behind the services of a real drive, force sensor and
-//! scanner, in realtime or lockstep mode.
+//! The simulator process: the world behind the services of a real drive, force sensor,
+//! scanner, I/O module and belt converter, in realtime or lockstep mode; and the drills of its
+//! surroundings (`sim/command`).
 
 use core::time::Duration;
 use std::path::PathBuf;
@@ -11,16 +12,17 @@ use clap::Args;
 use crossbeam_channel::{Receiver, Sender};
 use sandcell_ipc::Domain;
 use sandcell_ipc::msg::{
-    CloudFrame, CloudHeader, DeviceOp, DeviceReply, DeviceRequest, JointCommand, ReplyCode,
-    ReplyStatus, ScannerReply, ServiceState, served_devices,
+    BeltRequest, BeltState, CloudFrame, CloudHeader, DeviceOp, DeviceReply, DeviceRequest,
+    IoRequest, IoState, JointCommand, ReplyCode, ReplyStatus, ScannerReply, ServiceState,
+    SimRequest, Stamped, Wire, served_devices,
 };
-use sandcell_ipc::port::{Server, SliceSender};
+use sandcell_ipc::port::{Sender as Publisher, Server, SliceSender};
 use sandcell_ipc::runtime::{
     ClockMode, CommandGate, Runtime, RuntimeOptions, Ticker, create_node, mono_now_ns,
 };
 use sandcell_ipc::services::{
-    JOINT_COMMAND, JOINT_STATE, ROBOT_COMMAND, SCANNER_CLOUD, SCANNER_COMMAND, SENSOR_COMMAND,
-    WRENCH,
+    BELT_COMMAND, BELT_STATE, IO_COMMAND, IO_STATE, JOINT_COMMAND, JOINT_STATE, ROBOT_COMMAND,
+    SCANNER_CLOUD, SCANNER_COMMAND, SENSOR_COMMAND, SIM_COMMAND, WRENCH,
 };
 
 use crate::config::SimConfig;
@@ -54,9 +56,21 @@ pub struct SimArgs {
     /// Stop after this many ticks (benchmarks, tests).
     #[arg(long)]
     pub max_ticks: Option<u64>,
-    /// The devices to serve, comma-separated: robot (always), sensor, scanner. A device left
-    /// out is served by its hardware driver (the Net F/T driver, the scanner from files).
-    #[arg(long, value_delimiter = ',', default_value = "robot,sensor,scanner", value_parser = parse_device)]
+    /// Start with a part held in the closed gripper, the back plate extended and the belt at
+    /// its rated speed, as the job leaves the machine before a contact (driving the robot
+    /// without the supervisor: controller tests, commissioning). Without it the machine starts
+    /// as at power-on: the gripper open at the dock, the plate retracted, the belt stopped.
+    #[arg(long)]
+    pub machine_ready: bool,
+    /// The devices to serve, comma-separated: robot (always), sensor, scanner, io, belt. A
+    /// device left out is served by its hardware driver (the Net F/T driver, the scanner from
+    /// files, …).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "robot,sensor,scanner,io,belt",
+        value_parser = parse_device
+    )]
     pub serve: Vec<SimDevice>,
 }
 
@@ -72,6 +86,23 @@ pub enum SimDevice {
     Sensor,
     /// The scanner (`scanner/command`, `scanner/cloud`).
     Scanner,
+    /// The I/O module (`io/state`, `io/command`).
+    Io,
+    /// The belt's converter (`belt/state`, `belt/command`).
+    Belt,
+}
+
+impl SimDevice {
+    /// The [`served_devices`] bit of a device besides the robot.
+    fn served_bit(self) -> u32 {
+        match self {
+            Self::Robot => 0,
+            Self::Sensor => served_devices::SENSOR,
+            Self::Scanner => served_devices::SCANNER,
+            Self::Io => served_devices::IO,
+            Self::Belt => served_devices::BELT,
+        }
+    }
 }
 
 fn parse_device(text: &str) -> Result<SimDevice, String> {
@@ -79,7 +110,9 @@ fn parse_device(text: &str) -> Result<SimDevice, String> {
         "robot" => Ok(SimDevice::Robot),
         "sensor" => Ok(SimDevice::Sensor),
         "scanner" => Ok(SimDevice::Scanner),
-        _ => Err(format!("unknown device {text:?}: use robot, sensor, scanner")),
+        "io" => Ok(SimDevice::Io),
+        "belt" => Ok(SimDevice::Belt),
+        _ => Err(format!("unknown device {text:?}: use robot, sensor, scanner, io, belt")),
     }
 }
 
@@ -182,17 +215,16 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             Ok(ScannerThread { stop, handle })
         })
     };
-    let mut mask = 0;
-    if args.serve.contains(&SimDevice::Sensor) {
-        mask |= served_devices::SENSOR;
-    }
-    if args.serve.contains(&SimDevice::Scanner) {
-        mask |= served_devices::SCANNER;
-    }
-    let mut served = Served { wrench: None, sensor: None, scanner: None, start_scanner };
+    let mask = args.serve.iter().fold(0, |mask, device| mask | device.served_bit());
+    let mut served =
+        Served { wrench: None, sensor: None, scanner: None, io: None, belt: None, start_scanner };
     served.set(&rt.node, mask)?;
 
-    let mut world = World::new(config.clone(), object);
+    let mut world = if args.machine_ready {
+        World::new(config.clone(), object)
+    } else {
+        World::at_power_on(config.clone(), object)
+    };
     let result = tick_loop(&mut rt, &mut world, &mut served, &snapshot_rx, args.max_ticks);
     rt.shutdown_flag().store(true, Ordering::Relaxed);
     drop(snapshot_rx);
@@ -210,12 +242,49 @@ struct ScannerThread {
     handle: std::thread::JoinHandle<anyhow::Result<()>>,
 }
 
+/// A state the simulator publishes every 10 ms of cell time and at once when it changes.
+struct StatePort<T: Wire + Stamped + core::fmt::Debug> {
+    sender: Publisher<T>,
+    last: Option<T>,
+    last_ns: u64,
+}
+
+/// Every 10 ms of cell time at least.
+const STATE_PERIOD_NS: u64 = 10_000_000;
+
+impl<T: Wire + Stamped + core::fmt::Debug> StatePort<T> {
+    fn new(sender: Publisher<T>) -> Self {
+        Self { sender, last: None, last_ns: 0 }
+    }
+
+    /// Publishes `state` (stamped at `cell_time_ns`) when `changed(last, state)` or the period
+    /// is up.
+    fn offer(
+        &mut self,
+        mut state: T,
+        cell_time_ns: u64,
+        changed: impl Fn(&T, &T) -> bool,
+    ) -> anyhow::Result<()> {
+        let due = self.last.is_none_or(|last| changed(&last, &state))
+            || cell_time_ns.saturating_sub(self.last_ns) >= STATE_PERIOD_NS;
+        if due {
+            state.stamp_mut().cell_time_ns = cell_time_ns;
+            self.sender.send(state)?;
+            self.last = Some(state);
+            self.last_ns = cell_time_ns;
+        }
+        Ok(())
+    }
+}
+
 /// The devices the simulator serves besides the robot, changed at run time by the
 /// supervisor's device swap ([`DeviceOp::Serve`]).
 struct Served {
-    wrench: Option<sandcell_ipc::port::Sender<sandcell_ipc::msg::WrenchSample>>,
+    wrench: Option<Publisher<sandcell_ipc::msg::WrenchSample>>,
     sensor: Option<Server<DeviceRequest, DeviceReply>>,
     scanner: Option<ScannerThread>,
+    io: Option<(StatePort<IoState>, Server<IoRequest, DeviceReply>)>,
+    belt: Option<(StatePort<BeltState>, Server<BeltRequest, DeviceReply>)>,
     start_scanner: ScannerFactory,
 }
 
@@ -231,6 +300,19 @@ impl Served {
             self.wrench = None;
             self.sensor = None;
         }
+        let io = mask & served_devices::IO != 0;
+        if io && self.io.is_none() {
+            self.io = Some((StatePort::new(IO_STATE.sender(node)?), IO_COMMAND.server(node)?));
+        } else if !io {
+            self.io = None;
+        }
+        let belt = mask & served_devices::BELT != 0;
+        if belt && self.belt.is_none() {
+            let port = StatePort::new(BELT_STATE.sender(node)?);
+            self.belt = Some((port, BELT_COMMAND.server(node)?));
+        } else if !belt {
+            self.belt = None;
+        }
         let scanner = mask & served_devices::SCANNER != 0;
         if scanner && self.scanner.is_none() {
             self.scanner = Some((self.start_scanner)()?);
@@ -242,7 +324,7 @@ impl Served {
                 Err(_) => tracing::error!("scanner thread panicked"),
             }
         }
-        tracing::info!(sensor, scanner, "serving the robot");
+        tracing::info!(sensor, scanner, io, belt, "serving the robot");
         Ok(())
     }
 }
@@ -257,6 +339,7 @@ fn tick_loop(
     let mut joint_state = JOINT_STATE.sender(&rt.node)?;
     let commands = JOINT_COMMAND.receiver(&rt.node, 16)?;
     let robot = ROBOT_COMMAND.server(&rt.node)?;
+    let drills = SIM_COMMAND.server(&rt.node)?;
     let mode = world.config().clock;
     let lockstep_wait = match world.config().lockstep_wait_ms {
         0 => None,
@@ -281,7 +364,12 @@ fn tick_loop(
                 let answer = wait_for_command(
                     rt,
                     world,
-                    Streams { joint_state: &joint_state, commands: &commands, robot: &robot },
+                    Streams {
+                        joint_state: &joint_state,
+                        commands: &commands,
+                        robot: &robot,
+                        drills: &drills,
+                    },
                     &mut gate,
                     served,
                     snapshots,
@@ -312,7 +400,7 @@ fn tick_loop(
                     let at = tick.deadline_ns + i * ticker.period_ns();
                     publish(world, &mut joint_state, served, at)?;
                 }
-                serve(world, &rt.node, &robot, served, snapshots)?;
+                serve(world, &rt.node, &robot, &drills, served, snapshots, mono_now_ns())?;
             }
         }
         rt.clock.observe(cell_time(world));
@@ -338,13 +426,31 @@ fn publish(
     state.stamp.cell_time_ns = cell_time_ns;
     let mut sample = world.wrench();
     sample.stamp.cell_time_ns = cell_time_ns;
-    // The wrench first: a controller woken by the joint state then finds the same tick's
-    // wrench (a controller that took the previous tick's would close its force loop with a
-    // tick of delay, and in lockstep its run would depend on the scheduler).
+    // The wrench and the devices first: a controller woken by the joint state then finds the
+    // same tick's wrench (a controller that took the previous tick's would close its force
+    // loop with a tick of delay, and in lockstep its run would depend on the scheduler), and
+    // a supervisor told of a stop finds the I/O state that caused it.
     if let Some(wrench) = &mut served.wrench {
         wrench.send(sample)?;
     }
+    publish_devices(world, served, cell_time_ns)?;
     joint_state.send(state)?;
+    Ok(())
+}
+
+/// The I/O module's and the converter's state, when it changed or its period is up.
+fn publish_devices(world: &World, served: &mut Served, cell_time_ns: u64) -> anyhow::Result<()> {
+    if let Some((port, _)) = &mut served.io {
+        port.offer(world.io_state(), cell_time_ns, |a, b| {
+            (a.inputs, a.outputs, a.link) != (b.inputs, b.outputs, b.link)
+        })?;
+    }
+    if let Some((port, _)) = &mut served.belt {
+        port.offer(world.belt_state(), cell_time_ns, |a, b| {
+            (a.flags, a.fault_code, a.setpoint_hz.to_bits())
+                != (b.flags, b.fault_code, b.setpoint_hz.to_bits())
+        })?;
+    }
     Ok(())
 }
 
@@ -353,6 +459,7 @@ struct Streams<'a> {
     joint_state: &'a sandcell_ipc::port::Sender<sandcell_ipc::msg::JointState>,
     commands: &'a sandcell_ipc::port::Receiver<JointCommand>,
     robot: &'a Server<DeviceRequest, DeviceReply>,
+    drills: &'a Server<SimRequest, DeviceReply>,
 }
 
 /// Lockstep: waits for the command answering the current tick (at most `limit` of wall time,
@@ -377,11 +484,18 @@ fn wait_for_command(
                 return Ok(Some(command));
             }
         }
-        serve(world, &rt.node, streams.robot, served, snapshots)?;
+        let now = world.cell_time_ns();
+        serve(world, &rt.node, streams.robot, streams.drills, served, snapshots, now)?;
         // A controller that starts after this tick's state was published gets it now.
         streams.joint_state.connect_new_receivers()?;
         if let Some(wrench) = &served.wrench {
             wrench.connect_new_receivers()?;
+        }
+        if let Some((port, _)) = &served.io {
+            port.sender.connect_new_receivers()?;
+        }
+        if let Some((port, _)) = &served.belt {
+            port.sender.connect_new_receivers()?;
         }
         rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
         let now = std::time::Instant::now();
@@ -394,14 +508,18 @@ fn wait_for_command(
     }
 }
 
-/// Answers device requests (a serve request changes the devices served before its reply) and
-/// scan snapshots.
+/// Answers device requests (a serve request changes the devices served before its reply),
+/// drills and scan snapshots, at cell time `now`. An output request's reply follows the state
+/// that shows it.
+#[allow(clippy::too_many_arguments)]
 fn serve(
     world: &mut World,
     node: &sandcell_ipc::port::CellNode,
     robot: &Server<DeviceRequest, DeviceReply>,
+    drills: &Server<SimRequest, DeviceReply>,
     served: &mut Served,
     snapshots: &Receiver<SnapshotRequest>,
+    now: u64,
 ) -> anyhow::Result<()> {
     while let Some(request) = robot.receive()? {
         let asked = *request.payload();
@@ -422,6 +540,30 @@ fn serve(
             sensor.reply(&request, DeviceReply { request_id: asked.request_id, status })?;
         }
     }
+    if let Some((port, server)) = &mut served.io {
+        while let Some(request) = server.receive()? {
+            let asked = *request.payload();
+            let status = status_of("I/O module", world.io_request(&asked));
+            // Published at once: a caller that reads the state after the reply sees its outputs.
+            port.offer(world.io_state(), now, |a, b| a.outputs != b.outputs)?;
+            server.reply(&request, DeviceReply { request_id: asked.request_id, status })?;
+        }
+    }
+    if let Some((port, server)) = &mut served.belt {
+        while let Some(request) = server.receive()? {
+            let asked = *request.payload();
+            let status = status_of("belt converter", world.belt_request(&asked));
+            port.offer(world.belt_state(), now, |a, b| {
+                (a.flags, a.setpoint_hz.to_bits()) != (b.flags, b.setpoint_hz.to_bits())
+            })?;
+            server.reply(&request, DeviceReply { request_id: asked.request_id, status })?;
+        }
+    }
+    while let Some(request) = drills.receive()? {
+        let asked = *request.payload();
+        let status = status_of("simulator", world.drill(&asked));
+        drills.reply(&request, DeviceReply { request_id: asked.request_id, status })?;
+    }
     while let Ok(reply_to) = snapshots.try_recv() {
         // The scanner may have given up waiting; a closed channel is not an error here.
         let _ = reply_to.send(world.snapshot());
@@ -429,12 +571,26 @@ fn serve(
     Ok(())
 }
 
+/// A device's answer: done, or refused with the reason (logged).
+fn status_of(device: &str, outcome: Result<(), String>) -> ReplyStatus {
+    match outcome {
+        Ok(()) => ReplyStatus::ok(),
+        Err(message) => {
+            tracing::warn!(device, %message, "request refused");
+            ReplyStatus::error(ReplyCode::InvalidRequest, &message)
+        }
+    }
+}
+
 fn handle_device(world: &mut World, device: &str, request: &DeviceRequest) -> ReplyStatus {
     let op = DeviceOp::from_code(request.op);
     match (device, op) {
         ("robot", Some(DeviceOp::Brake)) => world.brake(BrakeCause::Request),
-        ("robot", Some(DeviceOp::Release)) => world.release(),
-        ("robot", Some(DeviceOp::MountObject)) => world.mount_object(request.arg),
+        ("robot", Some(DeviceOp::Release)) => {
+            if let Err(message) = world.release() {
+                return ReplyStatus::error(ReplyCode::Failed, &message);
+            }
+        }
         ("force sensor", Some(DeviceOp::Bias)) => world.bias_sensor(),
         (_, Some(op)) => {
             return ReplyStatus::error(
@@ -496,6 +652,7 @@ fn scanner_loop(
                             captures += 1;
                             let (points, stats) = scanner.capture(
                                 object,
+                                snapshot.held,
                                 &snapshot.coat,
                                 &snapshot.pose,
                                 seed,

@@ -1,4 +1,5 @@
-//! The simulated world: robot, drives, belt contact, coat, sensor and scanner, advanced one
+//! The simulated world: robot, drives, belt contact, coat, sensor, scanner and the machine's
+//! other devices (gripper, back plate, belt converter, safety circuit, feeder), advanced one
 //! 1 ms tick at a time. No IPC: the service adapter feeds it commands and publishes what it
 //! reports. Everything random is drawn from the configured seed, so a run in lockstep mode is
 //! the same bit for bit.
@@ -7,14 +8,17 @@ use nalgebra::{Isometry3, Vector3, Vector4};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
+use sandcell_cell::Belt;
 use sandcell_cell::{head_origin, world_from_object};
 use sandcell_ipc::msg::{
-    CommandMode, JointCommand, JointState, Point, WrenchSample, drive_flags, sensor_flags,
+    BeltRequest, BeltState, CommandMode, IoInput, IoRequest, IoState, JointCommand, JointState,
+    Point, SimRequest, WrenchSample, drive_flags, sensor_flags,
 };
 
 use crate::coat::Coat;
 use crate::config::SimConfig;
 use crate::contact::{Contact, Motion, contact, wear};
+use crate::devices::{Devices, RobotAt};
 use crate::dynamics::{State, rk4_step};
 use crate::object::Object;
 use crate::scanner::{CaptureStats, Scanner};
@@ -45,7 +49,15 @@ pub enum BrakeCause {
     Command,
     /// No command for the watchdog time: held until released.
     Watchdog,
+    /// The emergency-stop chain opened (safe torque off): held until the chain is closed
+    /// and the drives are released.
+    SafeTorqueOff,
 }
+
+/// How far from the docking pose the robot counts as at the dock: 2 mm, 0.01 rad.
+const DOCK_TOLERANCE: [f64; 4] = [0.002, 0.002, 0.01, 0.01];
+/// A joint faster than this moves: 5 mm/s, 0.01 rad/s.
+const MOVING: [f64; 4] = [0.005, 0.005, 0.01, 0.01];
 
 /// What a scan needs of the world at one instant.
 #[derive(Debug, Clone)]
@@ -58,6 +70,8 @@ pub struct Snapshot {
     pub coat: Coat,
     /// Cell time, ns.
     pub cell_time_ns: u64,
+    /// The gripper holds the object.
+    pub held: bool,
 }
 
 /// The simulated world.
@@ -78,13 +92,28 @@ pub struct World {
     rng: ChaCha8Rng,
     bias: [f64; 6],
     biased: bool,
-    mounted: u32,
+    devices: Devices,
 }
 
 impl World {
-    /// A world with `object` mounted, the robot at the configured start pose and the drives
-    /// braked (they start when released).
+    /// A world ready to sand, as the job leaves the machine before a contact: `object` held in
+    /// the closed gripper, the back plate extended, the belt at its rated speed; the robot at
+    /// the configured start pose, the drives braked (they start when released). For tests and
+    /// benchmarks of the control loop, and the simulator's `--machine-ready`.
     pub fn new(config: SimConfig, object: Object) -> Self {
+        let devices = Devices::ready(config.devices());
+        Self::with_devices(config, object, devices)
+    }
+
+    /// The machine at power-on: the gripper open and empty at the dock, where the feeder puts
+    /// the first part; the back plate retracted; the belt stopped; the robot at the configured
+    /// start pose, the drives braked.
+    pub fn at_power_on(config: SimConfig, object: Object) -> Self {
+        let devices = Devices::at_power_on(config.devices());
+        Self::with_devices(config, object, devices)
+    }
+
+    fn with_devices(config: SimConfig, object: Object, devices: Devices) -> Self {
         let coat = Coat::new(&object, config.wear.cell_m);
         let scanner = Scanner::new(
             config.geometry.scanner.clone(),
@@ -107,7 +136,7 @@ impl World {
             rng,
             bias: [0.0; 6],
             biased: false,
-            mounted: 0,
+            devices,
             object,
             config,
         }
@@ -188,11 +217,12 @@ impl World {
     }
 
     /// Brakes the drives and holds the current position. A latched cause (request, watchdog)
-    /// replaces a commanded brake; nothing replaces a latched one but [`World::release`].
+    /// replaces a commanded brake, safe torque off replaces every other; nothing replaces a
+    /// latched one but [`World::release`].
     pub fn brake(&mut self, cause: BrakeCause) {
         match &mut self.drive {
             Drive::Braked { cause: current, .. } => {
-                if *current == BrakeCause::Command {
+                if *current == BrakeCause::Command || cause == BrakeCause::SafeTorqueOff {
                     *current = cause;
                 }
             }
@@ -210,13 +240,19 @@ impl World {
 
     /// Releases the brake; torque commands apply again. Releasing drives that are already
     /// enabled changes nothing (a repeated request must not reset the running command).
-    pub fn release(&mut self) {
+    /// Refused while the emergency-stop chain is open: the safety circuit holds the torque off.
+    pub fn release(&mut self) -> Result<(), String> {
+        if !self.input(IoInput::EstopClosed) {
+            return Err("the emergency-stop chain is open: the drives stay without torque until                         it is closed"
+                .to_owned());
+        }
         if self.drive == Drive::Enabled {
-            return;
+            return Ok(());
         }
         self.drive = Drive::Enabled;
         self.command = Vector4::zeros();
         self.last_command_tick = self.tick;
+        Ok(())
     }
 
     /// Takes the current sensor reading as its bias.
@@ -226,14 +262,74 @@ impl World {
         self.biased = true;
     }
 
-    /// Mounts a fresh, fully coated object (number `n` of the batch).
-    pub fn mount_object(&mut self, n: u32) {
-        self.coat = Coat::new(&self.object, self.config.wear.cell_m);
-        self.mounted = n;
+    /// Where the robot is, for the devices.
+    fn robot_at(&self) -> RobotAt {
+        let dock = self.config.geometry.dock_pose;
+        let q = &self.state.q;
+        let qd = &self.state.qd;
+        RobotAt {
+            at_dock: (0..4).all(|j| (q[j] - dock[j]).abs() <= DOCK_TOLERANCE[j]),
+            in_contact: self.contact.normal_force_n > 0.0,
+            moving: (0..4).any(|j| qd[j].abs() > MOVING[j]),
+            enabled: !self.braked(),
+        }
+    }
+
+    fn input(&self, input: IoInput) -> bool {
+        self.devices.input_now(input, &self.robot_at())
+    }
+
+    /// The I/O module's state for the current tick.
+    pub fn io_state(&self) -> IoState {
+        let mut state = self.devices.io_state(&self.robot_at());
+        state.stamp.cell_time_ns = self.cell_time_ns();
+        state
+    }
+
+    /// The converter's state for the current tick.
+    pub fn belt_state(&self) -> BeltState {
+        let mut state = self.devices.belt_state();
+        state.stamp.cell_time_ns = self.cell_time_ns();
+        state
+    }
+
+    /// Sets the I/O module's outputs.
+    pub fn io_request(&mut self, request: &IoRequest) -> Result<(), String> {
+        self.devices.io_request(request)
+    }
+
+    /// Commands the belt's converter.
+    pub fn belt_request(&mut self, request: &BeltRequest) -> Result<(), String> {
+        self.devices.belt_request(request)
+    }
+
+    /// Arms a drill (the surroundings: air, emergency stop, door, feeder, faults).
+    pub fn drill(&mut self, request: &SimRequest) -> Result<(), String> {
+        self.devices.drill(request)
+    }
+
+    /// True while the gripper holds the object.
+    pub fn holding(&self) -> bool {
+        self.devices.holding()
+    }
+
+    /// The belt as it is now: backed by the plate where it stands, moving at the converter's
+    /// speed.
+    fn belt_now(&self) -> Belt {
+        let rated = &self.config.geometry.belt;
+        Belt {
+            x_m: rated.x_m + self.devices.back_plate_gap_m(),
+            speed_m_s: rated.speed_m_s * self.devices.belt_speed_fraction(),
+            ..rated.clone()
+        }
     }
 
     /// Advances the world by one tick of 1 ms.
     pub fn step(&mut self) {
+        // The safety circuit cuts the torque while the emergency-stop chain is open.
+        if !self.input(IoInput::EstopClosed) {
+            self.brake(BrakeCause::SafeTorqueOff);
+        }
         let watchdog_ticks = self.config.drive.watchdog_ms;
         if !self.braked() && self.tick.saturating_sub(self.last_command_tick) >= watchdog_ticks {
             self.brake(BrakeCause::Watchdog);
@@ -278,10 +374,24 @@ impl World {
         self.saturated = saturated;
         self.contact = self.compute_contact(&self.state);
         wear(&mut self.coat, &self.contact.patch, self.config.wear.preston_per_pa, 1e-3);
+        let taken = self.devices.parts_taken();
+        self.devices.step(&self.robot_at(), 1.0);
+        if self.devices.parts_taken() != taken {
+            // The gripper took a fresh, fully coated part from the dock.
+            self.coat = Coat::new(&self.object, self.config.wear.cell_m);
+        }
+        // A chain opened during this tick cuts the torque at once: the state published for it
+        // already says so.
+        if !self.input(IoInput::EstopClosed) {
+            self.brake(BrakeCause::SafeTorqueOff);
+        }
         self.tick += 1;
     }
 
     fn compute_contact(&self, state: &State) -> Contact {
+        if !self.devices.holding() {
+            return Contact::default();
+        }
         let q: [f64; 4] = state.q.into();
         let motion = Motion {
             pose: world_from_object(&self.config.geometry, &q),
@@ -289,7 +399,7 @@ impl World {
             qd: state.qd,
             theta1: q[2],
         };
-        contact(&self.config.geometry.belt, &self.object, &self.coat, &motion)
+        contact(&self.belt_now(), &self.object, &self.coat, &motion)
     }
 
     /// The joint state to publish for the current tick.
@@ -298,8 +408,10 @@ impl World {
         let mut flags = 0;
         if let Drive::Braked { cause, .. } = self.drive {
             flags |= drive_flags::BRAKED;
-            if cause == BrakeCause::Watchdog {
-                flags |= drive_flags::WATCHDOG_TRIPPED;
+            match cause {
+                BrakeCause::Watchdog => flags |= drive_flags::WATCHDOG_TRIPPED,
+                BrakeCause::SafeTorqueOff => flags |= drive_flags::SAFE_TORQUE_OFF,
+                BrakeCause::Request | BrakeCause::Command => {}
             }
         }
         if (0..4).any(|j| self.state.q[j] <= limits.min[j] || self.state.q[j] >= limits.max[j]) {
@@ -370,6 +482,7 @@ impl World {
             pose: self.pose(),
             coat: self.coat.clone(),
             cell_time_ns: self.cell_time_ns(),
+            held: self.devices.holding(),
         }
     }
 
@@ -380,7 +493,15 @@ impl World {
 
     /// Captures a view now (tests; the service renders from a [`Snapshot`] on its own thread).
     pub fn capture(&self, capture: u64) -> (Vec<Point>, CaptureStats) {
-        self.scanner.capture(&self.object, &self.coat, &self.pose(), self.config.seed, capture)
+        let held = self.devices.holding();
+        self.scanner.capture(
+            &self.object,
+            held,
+            &self.coat,
+            &self.pose(),
+            self.config.seed,
+            capture,
+        )
     }
 
     /// The world x at which a face of the object (in the object frame, outward `normal`) sits

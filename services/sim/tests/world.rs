@@ -118,7 +118,7 @@ fn a_face_tilted_by_2_degrees_is_left_partly_glossy() {
 fn the_watchdog_brakes_the_drives_after_5_ms_without_a_command() {
     let mut world = world();
     world.set_state(at_rest([0.3, 0.0, 0.3, 0.0]));
-    world.release();
+    world.release().expect("the emergency-stop chain is closed");
     let command = JointCommand {
         tick: 0,
         tau: [0.0, 0.0, 1.0, 0.0],
@@ -166,7 +166,7 @@ fn a_braked_drive_backs_off_the_belt() {
 fn a_non_finite_command_brakes_instead_of_integrating_it() {
     let mut world = world();
     world.set_state(at_rest([0.3, 0.0, 0.3, 0.0]));
-    world.release();
+    world.release().expect("the emergency-stop chain is closed");
     let command = JointCommand {
         tau: [f64::NAN, 0.0, 0.0, 0.0],
         mode: CommandMode::Torque.code(),
@@ -289,4 +289,70 @@ fn the_second_object_loads_and_the_scanner_sees_it() {
     let world = World::new(SimConfig::default(), object);
     let (points, stats) = world.capture(1);
     assert!(stats.object_points > 5_000 && !points.is_empty(), "{stats:?}");
+}
+
+#[test]
+fn an_open_emergency_stop_chain_cuts_the_torque_at_once_and_holds_until_released() {
+    use sandcell_ipc::msg::{IoInput, SimOp, SimRequest};
+    let mut world = world();
+    world.set_state(at_rest([0.3, 0.0, 0.3, 0.0]));
+    world.release().unwrap();
+    let torque = |tick| JointCommand {
+        tick,
+        tau: [5.0, 0.0, 0.0, 0.0],
+        mode: CommandMode::Torque.code(),
+        ..JointCommand::default()
+    };
+    world.apply_command(&torque(world.tick()));
+    world.step();
+    assert_eq!(world.joint_state().drive_flags & drive_flags::BRAKED, 0);
+    let hold = |value| SimRequest {
+        op: SimOp::HoldInput.code(),
+        input: IoInput::EstopClosed.code(),
+        value,
+        ..SimRequest::default()
+    };
+    world.drill(&hold(0)).unwrap();
+    world.apply_command(&torque(world.tick()));
+    world.step();
+    // The state published for the tick the chain opened says so.
+    let flags = world.joint_state().drive_flags;
+    assert!(flags & drive_flags::SAFE_TORQUE_OFF != 0 && flags & drive_flags::BRAKED != 0);
+    // Torque commands change nothing, a release is refused while the chain is open.
+    let q = world.state().q;
+    for _ in 0..200 {
+        world.apply_command(&torque(world.tick()));
+        world.step();
+    }
+    assert!((world.state().q - q).norm() < 1e-3, "held: {:?} → {:?}", q, world.state().q);
+    assert!(world.release().unwrap_err().contains("emergency-stop chain is open"));
+    // Closed again, the drives stay braked until released.
+    let release = SimRequest {
+        op: SimOp::ReleaseInput.code(),
+        input: IoInput::EstopClosed.code(),
+        ..SimRequest::default()
+    };
+    world.drill(&release).unwrap();
+    world.step();
+    assert!(world.joint_state().drive_flags & drive_flags::SAFE_TORQUE_OFF != 0);
+    world.release().unwrap();
+    world.step();
+    assert_eq!(world.joint_state().drive_flags & drive_flags::BRAKED, 0);
+}
+
+#[test]
+fn at_power_on_the_gripper_is_empty_the_belt_stopped_and_nothing_touches_or_is_scanned() {
+    let mut world = World::at_power_on(SimConfig::default(), object("watch_box.toml"));
+    assert!(!world.holding());
+    assert!(!world.belt_state().running());
+    // Where the face would press the belt, nothing touches it: the gripper holds nothing.
+    let q = pressing_top(&world, 1.25e-3, 0.0);
+    world.set_state(at_rest(q));
+    assert_eq!(world.contact().normal_force_n, 0.0);
+    world.set_state(at_rest([0.0; 4]));
+    let empty = world.capture(1).1.object_points;
+    let held =
+        World::new(SimConfig::default(), object("watch_box.toml")).capture(1).1.object_points;
+    assert_eq!(empty, 0, "no point of the object in the empty gripper");
+    assert!(held > 10_000, "{held} points of the held object");
 }

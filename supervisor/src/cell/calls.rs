@@ -45,7 +45,7 @@ impl Cell {
     /// since the plan was made (it lost the plan), also when the restart is noticed only by
     /// the new planner's answer (it died between the plan and this request).
     pub(super) fn planner_call(&mut self, op: PlannerOp, face_id: i32) -> StepResult<PlannerReply> {
-        let needs_plan = !matches!(op, PlannerOp::ScanView | PlannerOp::Plan);
+        let needs_plan = !matches!(op, PlannerOp::ScanView | PlannerOp::Dock | PlannerOp::Plan);
         let mut replanned = false;
         loop {
             if needs_plan && self.generation(Role::Planner) != self.work.planner_generation {
@@ -88,6 +88,13 @@ impl Cell {
 
     /// Executes one published segment to its end.
     pub(super) fn execute(&mut self, segment_id: u64) -> StepResult<ControllerReply> {
+        self.moving = true;
+        let outcome = self.execute_moving(segment_id);
+        self.moving = false;
+        outcome
+    }
+
+    fn execute_moving(&mut self, segment_id: u64) -> StepResult<ControllerReply> {
         let request_id = self.request_id();
         let request = ControllerRequest {
             request_id,
@@ -406,7 +413,7 @@ impl Cell {
     }
 
     /// Between two slices of a wait: shutdown, operator commands, failed services, the cell
-    /// state.
+    /// state, the safety circuit.
     pub(super) fn between(&mut self) -> StepResult<()> {
         if self.shutdown.load(Ordering::Relaxed) {
             return Err(Interrupt::Shutdown);
@@ -480,9 +487,9 @@ impl Cell {
                 service: status.name.clone(),
                 why: why.clone(),
             });
-            self.record_incident(&status.name, &format!("{why}; recovery: Continue"))?;
+            self.incident(&status.name, &format!("{why}; recovery: Continue"));
         }
-        Ok(())
+        self.watch_machine()
     }
 
     pub(super) fn check_ok(&self, service: &str, status: &ReplyStatus) -> StepResult<()> {

@@ -10,12 +10,17 @@
 //!   a hang or a restart loses the request, and the job recovers as
 //!   [`crate::machine::recovery`] says);
 //! - [`operator`]: what an operator sees and may do: the cell state, the commands, the
-//!   device swap.
+//!   device swap;
+//! - [`devices`]: the machine's own devices (the gripper at the dock, the back plate, the
+//!   belt) and the safety circuit watched between the slices of every wait ([`safety`]: what
+//!   a safety stop is).
 //!
 //! What the user reads is not made here: the job emits [`report::Event`]s to the reporter.
 
 mod calls;
+mod devices;
 mod operator;
+mod safety;
 mod steps;
 
 use std::collections::BTreeMap;
@@ -26,20 +31,21 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use sandcell_ipc::msg::{
-    CellState, ControllerReply, ControllerRequest, DeviceReply, DeviceRequest, InspectorReply,
-    InspectorRequest, JobState as State, JointState, ModelerReply, ModelerRequest, ObjectModel,
-    PlannerReply, PlannerRequest, ScannerReply, ScannerRequest, SupervisorReply, SupervisorRequest,
-    WrenchSample,
+    BeltRequest, BeltState, CellState, ControllerReply, ControllerRequest, DeviceReply,
+    DeviceRequest, InspectorReply, InspectorRequest, IoRequest, IoState, JobState as State,
+    JointState, ModelerReply, ModelerRequest, ObjectModel, PlannerReply, PlannerRequest,
+    ScannerReply, ScannerRequest, SupervisorReply, SupervisorRequest, WrenchSample,
 };
 use sandcell_ipc::port::{CellNode, Client, Receiver, Sender, Server};
 use sandcell_ipc::services::{
-    CELL_STATE, CONTROLLER_COMMAND, INSPECTOR_COMMAND, JOINT_STATE, MODELER_COMMAND, OBJECT_MODEL,
-    PLANNER_COMMAND, ROBOT_COMMAND, SCANNER_COMMAND, SENSOR_COMMAND, SUPERVISOR_COMMAND, WRENCH,
+    BELT_COMMAND, BELT_STATE, CELL_STATE, CONTROLLER_COMMAND, INSPECTOR_COMMAND, IO_COMMAND,
+    IO_STATE, JOINT_STATE, MODELER_COMMAND, OBJECT_MODEL, PLANNER_COMMAND, ROBOT_COMMAND,
+    SCANNER_COMMAND, SENSOR_COMMAND, SUPERVISOR_COMMAND, WRENCH,
 };
 
 use crate::config::{CellConfig, CellDigest};
 use crate::journal::{Journal, Record};
-use crate::machine::{Event, Job, Recovery, Role, in_contact, recovery, robot_moves};
+use crate::machine::{Event, Job, Recovery, Role, recovery, robot_moves};
 use crate::process::ProcessManager;
 use crate::report::{self, FaceRef, Reporter};
 use crate::wall::now_unix_s;
@@ -69,6 +75,14 @@ enum Interrupt {
     Shutdown,
     /// The part in the gripper is not the one the journal was sanding; the message says so.
     WrongPart(String),
+    /// The safety circuit stops the cell (emergency stop, door opened at work, air lost).
+    Safety(safety::SafetyCause),
+    /// What the step waits for did not come (a part at the dock, the gripper, the belt), or
+    /// the door opened at rest: the job pauses with the reason and does the step again on
+    /// `resume`.
+    Held(String),
+    /// The belt's converter faulted (its code) while the object touched the belt.
+    BeltFault(u32),
 }
 
 type StepResult<T> = Result<T, Interrupt>;
@@ -139,6 +153,27 @@ pub(crate) struct Cell {
     wrong_part: Option<String>,
     /// Generation of the sensor's service when it was last biased.
     biased_generation: u64,
+    io: Rc<Client<IoRequest, DeviceReply>>,
+    belt: Rc<Client<BeltRequest, DeviceReply>>,
+    io_states: Receiver<IoState>,
+    belt_states: Receiver<BeltState>,
+    last_io: Option<IoState>,
+    last_belt: Option<BeltState>,
+    /// Buttons pressed since the current wait began, and since the safety watch's last look;
+    /// safety inputs dropped since its last look.
+    io_pressed: u32,
+    watch_pressed: u32,
+    io_dropped: u32,
+    /// A safety stop under way.
+    safety: Option<safety::SafetyLatch>,
+    /// Why the job paused by itself (what a step waited for did not come).
+    held: Option<String>,
+    /// A converter fault met in contact, reset on recovery.
+    belt_fault: Option<u32>,
+    /// Cell time the belt was told to run, until it is at speed.
+    belt_started_ns: Option<u64>,
+    /// A segment is being executed (the robot moves).
+    moving: bool,
     reporter: Reporter,
 }
 
@@ -193,6 +228,20 @@ impl Cell {
             journal_blocked: None,
             wrong_part: None,
             biased_generation: 0,
+            io: Rc::new(IO_COMMAND.client(node)?),
+            belt: Rc::new(BELT_COMMAND.client(node)?),
+            io_states: IO_STATE.receiver(node, 512)?,
+            belt_states: BELT_STATE.receiver(node, 16)?,
+            last_io: None,
+            last_belt: None,
+            io_pressed: 0,
+            watch_pressed: 0,
+            io_dropped: 0,
+            safety: None,
+            held: None,
+            belt_fault: None,
+            belt_started_ns: None,
+            moving: false,
             reporter,
         })
     }
@@ -228,6 +277,8 @@ impl Cell {
             Role::Planner => "planner",
             Role::Controller => "controller",
             Role::Inspector => "inspector",
+            Role::Io => self.config.devices.io.backend.driver(),
+            Role::Belt => self.config.devices.belt.backend.driver(),
         };
         self.roles.get(key).cloned().unwrap_or_else(|| key.to_owned())
     }
@@ -240,11 +291,10 @@ impl Cell {
     /// Journals `record`. One that cannot be written (a full disk) is kept, with every later
     /// one, in order, and the job pauses at its next step with the reason: the step goes on (what
     /// it did is known, only not yet on disk), and `resume` writes them first.
-    fn record(&mut self, record: Record) -> StepResult<()> {
+    fn record(&mut self, record: Record) {
         self.batch_records.push(record.clone());
         self.journal_backlog.push(record);
         self.flush_journal();
-        Ok(())
     }
 
     /// Writes the records not yet in the journal; true when none is left.
@@ -296,8 +346,7 @@ impl Cell {
                 self.batch_records = records;
                 self.job =
                     Job::resumed_at(objects, views, self.config.quality.max_attempts, object);
-                self.record(Record::Resumed { object, unix_s: now_unix_s() })
-                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                self.record(Record::Resumed { object, unix_s: now_unix_s() });
                 self.emit(report::Event::BatchResumed { object });
             }
             None => {
@@ -307,15 +356,14 @@ impl Cell {
                     config,
                     unix_s: now_unix_s(),
                     digest: Some(digest),
-                })
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                });
             }
         }
         if let Err(interrupt) = self.wait_all_ready() {
             return self.end_on(interrupt);
         }
         if self.job.cursor().object >= objects {
-            self.finish("done", "")?;
+            self.finish("done", "");
             return Ok(State::BatchDone);
         }
         self.apply(Event::Start)?;
@@ -328,7 +376,7 @@ impl Cell {
                 self.abort_pending = false;
                 self.hold_robot();
                 self.apply(Event::Abort)?;
-                self.finish("aborted", "the operator aborted the batch")?;
+                self.finish("aborted", "the operator aborted the batch");
                 continue;
             }
             if self.pause_pending && crate::machine::is_working(state) {
@@ -339,7 +387,7 @@ impl Cell {
             }
             let result = match state {
                 State::Paused => self.pause_slice().map(|()| None),
-                State::SafeStop => self.recover().map(|()| Some(Event::Recovered)),
+                State::SafeStop => self.recover().map(|done| done.then_some(Event::Recovered)),
                 _ => self.step(state).map(Some),
             };
             match result {
@@ -378,6 +426,19 @@ impl Cell {
     /// Acts on an interrupted step; `Some(state)` ends the batch.
     fn handle(&mut self, interrupt: Interrupt) -> anyhow::Result<Option<State>> {
         let state = self.job.state();
+        // A controller stopped by the safety circuit (the drives lost their torque): the
+        // safety stop it is.
+        let interrupt = match interrupt {
+            Interrupt::SafeStopped(why) if self.safety.is_none() => match self.safety_cause_now() {
+                Some(cause) => Interrupt::Safety(cause),
+                // The drives said so before the I/O state came: an emergency stop all the same.
+                None if why.contains(sandcell_ipc::msg::safety_flags::SAFE_TORQUE_OFF_TEXT) => {
+                    Interrupt::Safety(safety::SafetyCause::EmergencyStop)
+                }
+                None => Interrupt::SafeStopped(why),
+            },
+            other => other,
+        };
         match interrupt {
             Interrupt::Lost { service, role, why, failed } => {
                 let recovery = recovery(state, role);
@@ -392,7 +453,7 @@ impl Cell {
                         service: service.clone(),
                         what: what.clone(),
                     });
-                    self.incident(&service, &what)?;
+                    self.incident(&service, &what);
                 }
                 match recovery {
                     Recovery::Continue => {}
@@ -416,9 +477,47 @@ impl Cell {
                 }
                 Ok(None)
             }
+            Interrupt::Safety(cause) => {
+                self.hold_robot();
+                self.brake_robot();
+                let reason = format!("{} in {}", cause.describe(), state.name());
+                self.incident("safety", &reason);
+                self.emit(report::Event::SafetyStop {
+                    state: state.name().to_owned(),
+                    reason: cause.describe().to_owned(),
+                });
+                self.latch_safety(cause);
+                let then = self.goes_on_from(state);
+                self.apply(Event::SafeStop { reason, then })?;
+                Ok(None)
+            }
+            Interrupt::BeltFault(code) => {
+                self.emit(report::Event::BeltFault { code, state: state.name().to_owned() });
+                let reason = format!(
+                    "the belt's converter faulted (code {code}) in {}: retracted",
+                    state.name()
+                );
+                self.incident(&self.service_of(Role::Belt), &reason);
+                self.retract_after_belt_fault(code);
+                self.brake_robot();
+                self.emit(report::Event::SafeStop {
+                    state: state.name().to_owned(),
+                    why: reason.clone(),
+                });
+                self.apply(Event::SafeStop { reason, then: State::Transition })?;
+                Ok(None)
+            }
+            Interrupt::Held(reason) => {
+                self.hold_robot();
+                self.incident("supervisor", &format!("paused: {reason}"));
+                self.emit(report::Event::Held { reason: reason.clone() });
+                self.held = Some(reason);
+                self.apply(Event::Pause)?;
+                Ok(None)
+            }
             Interrupt::SafeStopped(why) => {
                 self.work.safe_stops += 1;
-                self.incident(&self.service_of(Role::Controller), &why)?;
+                self.incident(&self.service_of(Role::Controller), &why);
                 if self.work.safe_stops > MAX_SAFE_STOPS_IN_A_ROW {
                     let reason =
                         format!("{} safe stops on one face, the last: {why}", self.work.safe_stops);
@@ -428,12 +527,7 @@ impl Cell {
                     state: state.name().to_owned(),
                     why: why.clone(),
                 });
-                let then = if robot_moves(state) && !in_contact(state) && state != State::Transition
-                {
-                    state
-                } else {
-                    State::Transition
-                };
+                let then = self.goes_on_from(state);
                 self.apply(Event::SafeStop { reason: why, then })?;
                 Ok(None)
             }
@@ -455,7 +549,7 @@ impl Cell {
             // right part put back); `resume --as-new-part` sands this one from the start.
             Interrupt::WrongPart(reason) => {
                 self.hold_robot();
-                self.incident("supervisor", &reason)?;
+                self.incident("supervisor", &reason);
                 self.apply(Event::Pause)?;
                 self.job.resume_from(State::Scanning);
                 self.emit(report::Event::WrongPart { reason: reason.clone() });
@@ -463,6 +557,19 @@ impl Cell {
                 self.publish_state(true);
                 Ok(None)
             }
+        }
+    }
+
+    /// Where a job stopped in `state` goes on once recovered: a face from its transition, any
+    /// other step from itself, a paused or stopped job from where it was going on.
+    fn goes_on_from(&self, state: State) -> State {
+        match state {
+            State::Paused | State::SafeStop => self.job.resume_state().unwrap_or(State::Homing),
+            State::Transition | State::Approach | State::Sanding | State::Retract => {
+                State::Transition
+            }
+            state if crate::machine::is_working(state) => state,
+            _ => State::Homing,
         }
     }
 
@@ -477,25 +584,20 @@ impl Cell {
         self.emit(report::Event::Fault { reason: reason.to_owned() });
         self.hold_robot();
         self.apply(Event::Fault(reason.to_owned()))?;
-        self.finish("fault", reason)?;
+        self.finish("fault", reason);
         Ok(State::Fault)
     }
 
-    fn incident(&mut self, service: &str, what: &str) -> anyhow::Result<()> {
-        self.record_incident(service, what).map_err(|e| anyhow::anyhow!("{e:?}"))
-    }
-
-    fn record_incident(&mut self, service: &str, what: &str) -> StepResult<()> {
+    fn incident(&mut self, service: &str, what: &str) {
         self.record(Record::Incident {
             state: self.job.state().name().to_owned(),
             service: service.to_owned(),
             what: what.to_owned(),
-        })
+        });
     }
 
-    fn finish(&mut self, how: &str, reason: &str) -> anyhow::Result<()> {
-        self.record(Record::BatchEnded { how: how.to_owned(), reason: reason.to_owned() })
-            .map_err(|e| anyhow::anyhow!("{e:?}"))
+    fn finish(&mut self, how: &str, reason: &str) {
+        self.record(Record::BatchEnded { how: how.to_owned(), reason: reason.to_owned() });
     }
 
     /// Stops the process set; the batch's records and the reporter, for the report. Records

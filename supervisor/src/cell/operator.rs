@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use sandcell_ipc::msg::{
     CellState, Device, DeviceOp, DeviceRequest, Health, JobState as State, MAX_SERVICES,
     MessageText, ReplyCode, ReplyStatus, ServiceHealth, ShortText, SupervisorOp, SupervisorReply,
-    SupervisorRequest, served_devices,
+    SupervisorRequest, machine_known, served_devices,
 };
 
 use super::{Cell, STATE_PERIOD};
@@ -49,8 +49,17 @@ impl Cell {
                 self.journal_blocked
                     .as_deref()
                     .or(self.wrong_part.as_deref())
+                    .or(self.held.as_deref())
+                    .or(self.safety.as_ref().map(|s| s.waiting.as_str()))
                     .unwrap_or(self.job.reason()),
             ),
+            io_inputs: self.last_io.map_or(0, |io| io.inputs),
+            io_outputs: self.last_io.map_or(0, |io| io.outputs),
+            belt_flags: self.last_belt.map_or(0, |b| b.flags),
+            belt_fault_code: self.last_belt.map_or(0, |b| b.fault_code),
+            belt_frequency_hz: self.last_belt.map_or(0.0, |b| b.frequency_hz),
+            machine_known: self.last_io.map_or(0, |_| machine_known::IO)
+                | self.last_belt.map_or(0, |_| machine_known::BELT),
             ..CellState::default()
         };
         let statuses = self.manager.statuses();
@@ -116,25 +125,41 @@ impl Cell {
             Some(SupervisorOp::Pause) => {
                 out_of_order(format!("nothing to pause in state {}", state.name()))
             }
+            Some(SupervisorOp::Resume) if state == State::SafeStop && self.safety.is_some() => {
+                self.safety_resume()
+            }
+            Some(SupervisorOp::Reset) => self.safety_reset(),
             Some(op @ (SupervisorOp::Resume | SupervisorOp::ResumeAsNewPart))
                 if state == State::Paused =>
             {
-                if op == SupervisorOp::ResumeAsNewPart {
-                    if self.wrong_part.is_none() {
-                        return out_of_order(
-                            "the job did not pause for the part in the gripper: `resume`"
-                                .to_owned(),
-                        );
-                    }
-                    let object = self.job.cursor().object;
-                    self.record(Record::NewPart { object })
-                        .map_err(|_| (ReplyCode::Failed, "journal".to_owned()))?;
+                let as_new_part = op == SupervisorOp::ResumeAsNewPart;
+                if as_new_part && self.wrong_part.is_none() {
+                    return out_of_order(
+                        "the job did not pause for the part in the gripper: `resume`".to_owned(),
+                    );
                 }
-                self.wrong_part = None;
+                if let Some(why) = self.still_held() {
+                    return out_of_order(format!("still paused: {why}"));
+                }
+                // What waits to be journalled goes first; nothing changes while it cannot.
                 if !self.flush_journal() {
                     let reason = self.journal_blocked.clone().unwrap_or_default();
                     return Err((ReplyCode::Failed, format!("still paused: {reason}")));
                 }
+                if as_new_part {
+                    let object = self.job.cursor().object;
+                    self.record(Record::NewPart { object });
+                    if !self.flush_journal() {
+                        // Not journalled: taken back, so that a later plain resume does not
+                        // forget the faces done on the part.
+                        self.journal_backlog.pop();
+                        self.batch_records.pop();
+                        let reason = self.journal_blocked.clone().unwrap_or_default();
+                        return Err((ReplyCode::Failed, format!("still paused: {reason}")));
+                    }
+                }
+                self.wrong_part = None;
+                self.held = None;
                 let to =
                     self.apply(Event::Resume).map_err(|e| (ReplyCode::Failed, e.to_string()))?;
                 Ok(format!("resumed at {}", to.name()))
@@ -152,7 +177,10 @@ impl Cell {
             Some(SupervisorOp::Swap) => {
                 let device = Device::from_code(asked.device).ok_or((
                     ReplyCode::InvalidRequest,
-                    format!("unknown device code {}: use robot, sensor or scanner", asked.device),
+                    format!(
+                        "unknown device code {}: use robot, sensor, scanner, io or belt",
+                        asked.device
+                    ),
                 ))?;
                 let name = asked.backend.as_str();
                 let backend = Backend::from_name(name).ok_or((
@@ -176,6 +204,8 @@ impl Cell {
             Device::Robot => self.config.devices.robot.backend,
             Device::Sensor => self.config.devices.sensor.backend,
             Device::Scanner => self.config.devices.scanner.backend,
+            Device::Io => self.config.devices.io.backend,
+            Device::Belt => self.config.devices.belt.backend,
         }
     }
 
@@ -194,7 +224,7 @@ impl Cell {
             return Ok(format!("the {} is served by {} already", device.name(), backend.name()));
         }
         let hardware = match device {
-            Device::Robot => None,
+            Device::Robot | Device::Io | Device::Belt => None,
             Device::Sensor => Some(Backend::Netft),
             Device::Scanner => Some(Backend::Files),
         };
@@ -240,8 +270,16 @@ impl Cell {
             Backend::Sim => None,
             _ => driver_of(current),
         };
+        let devices = &self.config.devices;
+        let others = [
+            (devices.io.backend, served_devices::IO),
+            (devices.belt.backend, served_devices::BELT),
+        ]
+        .into_iter()
+        .filter(|(b, _)| *b == Backend::Sim)
+        .fold(0, |mask, (_, bit)| mask | bit);
         let sim_mask = |sensor: Backend, scanner: Backend| {
-            let mut mask = 0;
+            let mut mask = others;
             if sensor == Backend::Sim {
                 mask |= served_devices::SENSOR;
             }
@@ -311,7 +349,7 @@ impl Cell {
             current.name()
         );
         let service = new_driver.unwrap_or(sim);
-        self.incident(&service, &what).map_err(|e| failed(e.to_string()))?;
+        self.incident(&service, &what);
         Ok(format!("the {} is now served by {}", device.name(), backend.name()))
     }
 
@@ -323,6 +361,12 @@ impl Cell {
         }
         if mask & served_devices::SCANNER != 0 {
             devices.push("scanner");
+        }
+        if mask & served_devices::IO != 0 {
+            devices.push("io");
+        }
+        if mask & served_devices::BELT != 0 {
+            devices.push("belt");
         }
         self.manager.set_arg(sim, "--serve", &devices.join(","));
         let request_id = self.request_id();

@@ -28,7 +28,7 @@ impl Cell {
             State::Transition => self.transition(),
             State::Approach => self.execute_segment(1).map(|_| Event::SegmentDone),
             State::Sanding => self.sand(),
-            State::Retract => self.execute_segment(3).map(|_| Event::SegmentDone),
+            State::Retract => self.retract(),
             State::Inspecting => self.inspect(),
             State::ObjectDone => self.object_done(),
             other => Err(Interrupt::Fatal(format!("no step for state {}", other.name()))),
@@ -41,14 +41,15 @@ impl Cell {
             let objects = self.job.cursor().objects;
             self.emit(report::Event::ObjectStarted { object, objects });
             self.work = ObjectWork { started_wall: Some(Instant::now()), ..ObjectWork::default() };
-            self.record(Record::ObjectStarted { object })?;
+            self.record(Record::ObjectStarted { object });
         }
         self.work.before.clear();
         self.work.after.clear();
-        self.device(Role::Robot, DeviceOp::MountObject, object)?;
         self.device(Role::Robot, DeviceOp::Release, 0)?;
-        self.bias_sensor()?;
         self.controller_reset()?;
+        self.move_to_dock()?;
+        self.take_part(object)?;
+        self.bias_sensor()?;
         self.move_to_scan_view(0)?;
         Ok(Event::Homed)
     }
@@ -73,17 +74,20 @@ impl Cell {
     pub(super) fn build_model(&mut self) -> StepResult<Event> {
         let reply = self.modeler_call(ModelerOp::Build, Duration::from_secs(300))?;
         self.work.model_id = reply.model_id;
-        // The modeler publishes the model before it replies.
-        self.work.model = self
+        // The modeler publishes the model before it replies; without it the faces done before
+        // could not be found by where they are on the part: model again.
+        let model = self
             .models
             .latest()
             .ok()
             .flatten()
             .filter(|m| m.model_id == reply.model_id)
             .map(Box::new);
-        if self.work.model.is_none() {
-            tracing::warn!(model = reply.model_id, "the model was not received: faces unnamed");
-        }
+        let Some(model) = model else {
+            let why = format!("model {} was not received from the modeler", reply.model_id);
+            return Err(self.lost(Role::Modeler, None, &why));
+        };
+        self.work.model = Some(model);
         self.emit(report::Event::Modeled {
             model_id: reply.model_id,
             faces: reply.face_count,
@@ -96,19 +100,13 @@ impl Cell {
         let reply = self.plan_model()?;
         let object = self.job.cursor().object;
         let progress = crate::journal::Progress { records: self.batch_records.clone() };
+        let Some(model) = self.work.model.clone() else {
+            return Err(Interrupt::Fatal("planning without a model".to_owned()));
+        };
         // The faces done before, found in this model by where they are on the part (a re-scan
         // may number them otherwise); not all of them found: another part is in the gripper.
-        let (done, journalled) = match self.work.model.as_deref() {
-            Some(model) => {
-                let done = progress.done_in(object, model);
-                (done.found, done.journalled)
-            }
-            None => {
-                let done = progress.faces_done(object);
-                let journalled = done.len();
-                (done, journalled)
-            }
-        };
+        let found = progress.done_in(object, &model);
+        let (done, journalled) = (found.found, found.journalled);
         if done.len() < journalled {
             return Err(Interrupt::WrongPart(format!(
                 "the part in the gripper is not the one being sanded: {} of {journalled} done \
@@ -124,23 +122,19 @@ impl Cell {
         self.work.order = order.clone();
         // Faces the cell cannot present to the belt are left out, journalled once per object
         // (a resumed batch plans them out again), and reported.
-        let journalled = match self.work.model.as_deref() {
-            Some(model) => progress.unreachable_in(object, model),
-            None => progress.faces_unreachable(object),
-        };
+        let journalled = progress.unreachable_in(object, &model);
         let mut unreachable = Vec::new();
         for (face, _, reason) in reply.unreachable() {
             let face_ref = self.face_ref(face);
             if !journalled.contains(&face) {
-                let geometry =
-                    self.work.model.as_ref().and_then(|m| m.face(face)).map(FaceGeometry::of);
+                let geometry = model.face(face).and_then(FaceGeometry::finite);
                 self.record(Record::Unreachable {
                     object,
                     face,
                     direction: face_ref.direction.clone(),
                     reason: reason.to_owned(),
                     geometry,
-                })?;
+                });
             }
             unreachable.push(report::UnreachableFace { face: face_ref, reason: reason.to_owned() });
         }
@@ -158,19 +152,13 @@ impl Cell {
                 reason: "no face of it can be presented to the belt in this cell".to_owned(),
             });
         }
-        self.record(Record::Planned {
-            object,
-            model_id: self.work.model_id,
-            order: order.clone(),
-        })?;
+        self.record(Record::Planned { object, model_id: self.work.model_id, order: order.clone() });
+        if !order.is_empty() {
+            // Up to speed while the robot goes to the first face.
+            self.start_belt()?;
+        }
         // A face cut short before a resume goes on with the attempts the journal judged.
-        let judged = order
-            .iter()
-            .map(|f| match self.work.model.as_deref() {
-                Some(model) => progress.attempts_in(object, *f, model),
-                None => progress.attempts(object, *f),
-            })
-            .collect();
+        let judged = order.iter().map(|f| progress.attempts_in(object, *f, &model)).collect();
         self.job.set_judged(judged);
         let faces = order.len() as u32;
         Ok(Event::Planned { faces })
@@ -247,6 +235,13 @@ impl Cell {
         }
         self.work.segments = (0..4).map(|k| reply.first_segment_id + k).collect();
         self.execute_segment(0)?;
+        self.prepare_contact()?;
+        Ok(Event::SegmentDone)
+    }
+
+    pub(super) fn retract(&mut self) -> StepResult<Event> {
+        self.execute_segment(3)?;
+        self.after_contact()?;
         Ok(Event::SegmentDone)
     }
 
@@ -270,7 +265,7 @@ impl Cell {
             force_std_n: reply.contact_force_std_n,
             force_rms_error_n: reply.force_rms_error_n,
             duration_s: reply.duration_s,
-        })?;
+        });
         Ok(Event::SegmentDone)
     }
 
@@ -312,7 +307,8 @@ impl Cell {
         let result = reply.result;
         let passed = result.verdict() == Some(Verdict::Pass);
         let reasons = describe_reasons(result.fail_reasons);
-        let geometry = self.work.model.as_ref().and_then(|m| m.face(face)).map(FaceGeometry::of);
+        let geometry =
+            self.work.model.as_ref().and_then(|m| m.face(face)).and_then(FaceGeometry::finite);
         self.record(Record::Inspected {
             object: c.object,
             face,
@@ -322,7 +318,7 @@ impl Cell {
             overexposed_fraction: result.overexposed_fraction,
             reasons: reasons.clone(),
             geometry,
-        })?;
+        });
         let face_done = match self.job.face_end(passed) {
             FaceEnd::Passed | FaceEnd::Rework => {
                 self.record(Record::FaceDone {
@@ -331,7 +327,7 @@ impl Cell {
                     attempts: c.attempt,
                     passed,
                     geometry,
-                })?;
+                });
                 true
             }
             FaceEnd::Again => false,
@@ -351,27 +347,43 @@ impl Cell {
 
     pub(super) fn object_done(&mut self) -> StepResult<Event> {
         let object = self.job.cursor().object;
+        let last = object + 1 >= self.job.cursor().objects;
+        self.move_to_dock()?;
+        self.leave_part(object)?;
+        if last || self.config.machine.stop_belt_between_objects {
+            self.stop_belt()?;
+        }
         self.observe_cell_time();
         let wall_s = self.work.started_wall.map_or(0.0, |t| t.elapsed().as_secs_f64());
         let cell_s = self.work.cell_s;
-        self.record(Record::ObjectDone { object, cell_s, wall_s })?;
+        self.record(Record::ObjectDone { object, cell_s, wall_s });
         self.emit(report::Event::ObjectDone { object, cell_s, wall_s });
         self.work = ObjectWork::default();
         if object + 1 >= self.job.cursor().objects {
-            self.record(Record::BatchEnded { how: "done".into(), reason: String::new() })?;
+            self.record(Record::BatchEnded { how: "done".into(), reason: String::new() });
         }
         Ok(Event::NextObject)
     }
 
-    /// In a safe stop: wait for every service, clear the controller's stop, release the drives.
-    pub(super) fn recover(&mut self) -> StepResult<()> {
+    /// In a safe stop: wait for a safety stop's end (its cause gone, reset, resumed), for every
+    /// service, for the contact to be released; reset a converter fault met in contact, release
+    /// the drives, clear the controller's stop. False while a safety stop still waits.
+    pub(super) fn recover(&mut self) -> StepResult<bool> {
+        if !self.safety_cleared()? {
+            return Ok(false);
+        }
         self.wait_all_ready()?;
         self.wait_contact_released()?;
-        self.controller_reset()?;
+        self.reset_belt_fault()?;
+        self.after_contact()?;
+        // The drives first: a controller reset while they still report safe torque off would
+        // stop on it again. Released, they brake on the stopped controller's commands until
+        // its reset lets it hold.
         self.device(Role::Robot, DeviceOp::Release, 0)?;
+        self.controller_reset()?;
         let resume = self.job.resume_state().map_or("?", |s| s.name()).to_owned();
         self.emit(report::Event::Recovered { resume });
-        Ok(())
+        Ok(true)
     }
 
     /// Waits (at most 10 s) until the force sensor reads less than the contact threshold: the
@@ -412,6 +424,21 @@ impl Cell {
             return Ok(());
         }
         let reply = self.planner_call(PlannerOp::ScanView, view as i32)?;
+        for k in 0..u64::from(reply.segment_count) {
+            self.execute(reply.first_segment_id + k)?;
+        }
+        Ok(())
+    }
+
+    /// To the docking pose (`geometry.dock-pose`).
+    pub(super) fn move_to_dock(&mut self) -> StepResult<()> {
+        let target = sandcell_cell::CellGeometry::default().dock_pose;
+        let q = self.measured_q()?;
+        let distance = q.iter().zip(&target).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        if distance < 1e-4 {
+            return Ok(());
+        }
+        let reply = self.planner_call(PlannerOp::Dock, -1)?;
         for k in 0..u64::from(reply.segment_count) {
             self.execute(reply.first_segment_id + k)?;
         }

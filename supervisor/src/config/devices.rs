@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use sandcell_ipc::msg::{IoInput, IoOutput};
 use serde::Deserialize;
 
 /// The devices of the cell.
@@ -14,12 +15,25 @@ pub struct Devices {
     pub sensor: DeviceConfig,
     /// The scanner.
     pub scanner: DeviceConfig,
+    /// The digital I/O module (gripper, back plate, safety circuit, operator panel); the
+    /// simulator's if not given.
+    #[serde(default = "DeviceConfig::sim")]
+    pub io: DeviceConfig,
+    /// The belt motor's frequency converter; the simulator's if not given.
+    #[serde(default = "DeviceConfig::sim")]
+    pub belt: DeviceConfig,
 }
 
 impl Devices {
     /// The devices with their config keys.
-    pub fn all(&self) -> [(&'static str, &DeviceConfig); 3] {
-        [("robot", &self.robot), ("sensor", &self.sensor), ("scanner", &self.scanner)]
+    pub fn all(&self) -> [(&'static str, &DeviceConfig); 5] {
+        [
+            ("robot", &self.robot),
+            ("sensor", &self.sensor),
+            ("scanner", &self.scanner),
+            ("io", &self.io),
+            ("belt", &self.belt),
+        ]
     }
 }
 
@@ -37,6 +51,95 @@ pub struct DeviceConfig {
     /// The scanner's files backend settings: `folder`, the scan folder to replay.
     #[serde(default)]
     pub files: Option<toml::Table>,
+    /// The I/O module's input channels in order: channel k carries the input named k-th
+    /// (`gripper_closed`, …, as `sandcell/io/state` names them; `""` for a spare channel).
+    /// Every input on exactly one channel; [`IoInput`]'s order if not given.
+    #[serde(default)]
+    pub inputs: Option<Vec<String>>,
+    /// The I/O module's output channels in order, likewise ([`IoOutput`]'s order if not given).
+    #[serde(default)]
+    pub outputs: Option<Vec<String>>,
+}
+
+impl DeviceConfig {
+    /// A device served by the simulator, with no hardware settings.
+    pub fn sim() -> Self {
+        Self { backend: Backend::Sim, netft: None, files: None, inputs: None, outputs: None }
+    }
+
+    /// The I/O module's channel of every input and output (the config's, or the signals'
+    /// order), or what is wrong, naming the key.
+    pub fn io_channels(&self, key: &str) -> Result<IoChannels, (String, String)> {
+        let inputs = channels(
+            &format!("{key}.inputs"),
+            self.inputs.as_deref(),
+            IoInput::ALL.iter().map(|i| i.name()),
+        )?;
+        let outputs = channels(
+            &format!("{key}.outputs"),
+            self.outputs.as_deref(),
+            IoOutput::ALL.iter().map(|o| o.name()),
+        )?;
+        Ok(IoChannels { inputs, outputs })
+    }
+}
+
+/// Which channel of the I/O module carries each signal, in the signals' code order.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IoChannels {
+    /// The channel of each [`IoInput`], by its code.
+    pub inputs: Vec<usize>,
+    /// The channel of each [`IoOutput`], by its code.
+    pub outputs: Vec<usize>,
+}
+
+/// The channel of each of `signals` in `named` (channel k named k-th), refused naming the key:
+/// an unknown name, a name given twice, a signal on no channel.
+fn channels<'a>(
+    key: &str,
+    named: Option<&[String]>,
+    signals: impl Iterator<Item = &'a str> + Clone,
+) -> Result<Vec<usize>, (String, String)> {
+    let Some(named) = named else {
+        return Ok((0..signals.count()).collect());
+    };
+    let known: Vec<&str> = signals.clone().collect();
+    let mut channel_of: Vec<Option<usize>> = vec![None; known.len()];
+    for (channel, name) in named.iter().enumerate() {
+        if name.is_empty() {
+            continue;
+        }
+        let Some(signal) = known.iter().position(|k| k == name) else {
+            return Err((
+                format!("{key}[{channel}]"),
+                format!(
+                    "{name:?} is not a signal of the I/O module: use one of {}",
+                    known.join(", ")
+                ),
+            ));
+        };
+        if let Some(first) = channel_of[signal] {
+            return Err((
+                key.to_owned(),
+                format!(
+                    "{name} is named twice, on channels {first} and {channel}: give each signal one channel"
+                ),
+            ));
+        }
+        channel_of[signal] = Some(channel);
+    }
+    known
+        .iter()
+        .zip(&channel_of)
+        .map(|(name, channel)| {
+            channel.ok_or_else(|| {
+                (
+                    key.to_owned(),
+                    format!("{name} is on no channel: add it (\"\" marks a spare channel)"),
+                )
+            })
+        })
+        .collect()
 }
 
 /// A device's checked settings.

@@ -16,10 +16,12 @@ use serde::Deserialize;
 
 mod devices;
 mod digest;
+mod machine;
 mod services;
 
-pub use devices::{Backend, DeviceConfig, DeviceSettings, Devices};
+pub use devices::{Backend, DeviceConfig, DeviceSettings, Devices, IoChannels};
 pub use digest::{CellDigest, FileDigest};
+pub use machine::MachineConfig;
 pub use services::{BUILTINS, REQUIRED_ROLES, RestartPolicy, ServiceConfig};
 
 /// A cell config.
@@ -47,6 +49,9 @@ pub struct CellConfig {
     pub quality: QualityConfig,
     /// The devices and their backends.
     pub devices: Devices,
+    /// How the job works the gripper, the back plate and the belt.
+    #[serde(default)]
+    pub machine: MachineConfig,
     /// The processes of the cell, by name.
     pub services: BTreeMap<String, ServiceConfig>,
     /// The folder relative paths are taken from (the config file's).
@@ -196,6 +201,15 @@ impl CellConfig {
             self.device_settings("scanner", scanner, Backend::Files)
         {
             files.insert("devices.scanner.files.folder".to_owned(), folder.join("views.toml"));
+            // And every scan the manifest lists (checked to exist by `check`).
+            if let Ok(manifest) = sandcell_pointcloud::scanset::Manifest::read(&folder) {
+                for view in &manifest.view {
+                    files.insert(
+                        format!("devices.scanner.files.folder/{}", view.file.display()),
+                        folder.join(&view.file),
+                    );
+                }
+            }
         }
         Ok(CellDigest::new(&table, &files))
     }
@@ -323,6 +337,21 @@ impl CellConfig {
                 };
                 return bad(&key, hint);
             }
+        }
+        for (device, config) in self.devices.all() {
+            if device != "io" && (config.inputs.is_some() || config.outputs.is_some()) {
+                let which = if config.inputs.is_some() { "inputs" } else { "outputs" };
+                return bad(
+                    &format!("devices.{device}.{which}"),
+                    format!("the {device} has no I/O channels: they belong to [devices.io]"),
+                );
+            }
+        }
+        if let Err((key, message)) = self.devices.io.io_channels("devices.io") {
+            return bad(&key, message);
+        }
+        if let Err((key, message)) = self.machine.check() {
+            return bad(&key, message);
         }
         if self.devices.sensor.backend == Backend::Netft && self.clock == Clock::Lockstep {
             return bad(
@@ -530,6 +559,7 @@ impl ConfigError {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sandcell_ipc::msg::IoInput;
 
     const MINIMAL: &str = r#"
         [batch]
@@ -634,6 +664,55 @@ mod tests {
                 assert!(error.contains(part), "{to:?}: {error:?} lacks {part:?}");
             }
         }
+    }
+
+    #[test]
+    fn the_machine_limits_and_the_io_channels_are_checked_naming_the_key() {
+        let config = check(&minimal()).unwrap();
+        assert_eq!(config.machine, MachineConfig::default());
+        assert_eq!(config.devices.io.backend, Backend::Sim);
+        let channels = config.devices.io.io_channels("devices.io").unwrap();
+        assert_eq!(channels.inputs, (0..IoInput::ALL.len()).collect::<Vec<_>>());
+        let io = |inputs: &str| {
+            format!("{}\n[devices.io]\nbackend = \"sim\"\ninputs = [{inputs}]\n", minimal())
+        };
+        let all: Vec<String> = IoInput::ALL.iter().map(|i| format!("{:?}", i.name())).collect();
+        // A spare channel first, the inputs after it.
+        let spare = check(&io(&format!("\"\", {}", all.join(", ")))).unwrap();
+        let channels = spare.devices.io.io_channels("devices.io").unwrap();
+        assert_eq!(channels.inputs[0], 1);
+        let mut twice = all.clone();
+        twice[3] = "\"gripper_closed\"".to_owned();
+        let error = check(&io(&twice.join(", "))).unwrap_err();
+        assert!(
+            error.contains("devices.io.inputs")
+                && error.contains("gripper_closed is named twice, on channels 0 and 3"),
+            "{error}"
+        );
+        let unknown = check(&io("\"gripper_shut\"")).unwrap_err();
+        assert!(unknown.contains("devices.io.inputs[0]") && unknown.contains("gripper_shut"));
+        let missing = check(&io(&all[..4].join(", "))).unwrap_err();
+        assert!(missing.contains("air_ok is on no channel"), "{missing}");
+        let outputs = minimal().replacen(
+            "[devices.robot]\nbackend = \"sim\"",
+            "[devices.robot]\nbackend = \"sim\"\noutputs = []",
+            1,
+        );
+        assert!(check(&outputs).unwrap_err().contains("devices.robot.outputs"));
+        for (key, value, expected) in [
+            ("gripper-timeout-ms", "0", "machine.gripper-timeout-ms"),
+            ("back-plate-timeout-ms", "0", "machine.back-plate-timeout-ms"),
+            ("belt-start-timeout-ms", "0", "machine.belt-start-timeout-ms"),
+            ("part-timeout-s", "-1.0", "machine.part-timeout-s"),
+            ("part-timeout-s", "0.0", "machine.part-timeout-s"),
+            ("belt-speed-hz", "0.0", "machine.belt-speed-hz"),
+        ] {
+            let text = format!("{}\n[machine]\n{key} = {value}\n", minimal());
+            let error = check(&text).expect_err(key);
+            assert!(error.contains(expected), "{key} = {value}: {error}");
+        }
+        let negative = format!("{}\n[machine]\ngripper-timeout-ms = -5\n", minimal());
+        assert!(check(&negative).unwrap_err().contains("gripper-timeout-ms"));
     }
 
     #[test]

@@ -4,10 +4,11 @@
 
 use base64::Engine as _;
 use sandcell_ipc::msg::{
-    CellState, CloudFrame, CloudHeader, CloudPurpose, CommandMode, ControlPhase, ControllerStatus,
-    Health, Heartbeat, InspectionResult, JobState, JointCommand, JointState, ObjectModel, Point,
-    SegmentKind, SensorStatus, ServiceState, Stamp, TrajectoryHeader, Verdict, Waypoint,
-    WrenchSample, drive_flags, fail_reasons, safety_flags, sensor_flags, slice_bytes,
+    BeltState, CellState, CloudFrame, CloudHeader, CloudPurpose, CommandMode, ControlPhase,
+    ControllerStatus, Health, Heartbeat, InspectionResult, IoInput, IoLink, IoOutput, IoState,
+    JobState, JointCommand, JointState, ObjectModel, Point, SegmentKind, SensorStatus,
+    ServiceState, Stamp, TrajectoryHeader, Verdict, Waypoint, WrenchSample, belt_flags,
+    drive_flags, fail_reasons, machine_known, safety_flags, sensor_flags, slice_bytes,
 };
 use serde_json::{Value, json};
 
@@ -54,6 +55,7 @@ impl Describe for JointState {
                 (drive_flags::WATCHDOG_TRIPPED, "watchdog_tripped"),
                 (drive_flags::AT_LIMIT, "at_limit"),
                 (drive_flags::SATURATED, "saturated"),
+                (drive_flags::SAFE_TORQUE_OFF, "safe_torque_off"),
             ]),
         })
     }
@@ -91,6 +93,47 @@ impl Describe for SensorStatus {
             "start_requests": self.start_requests, "last_status": self.last_status,
             "silent": self.silent != 0, "fault": self.fault.as_str(),
         })
+    }
+}
+
+/// The I/O module's signals by name: every input and output with its value.
+fn io_signals(inputs: u32, outputs: u32) -> Value {
+    let inputs: serde_json::Map<String, Value> =
+        IoInput::ALL.iter().map(|i| (i.name().to_owned(), json!(inputs & i.bit() != 0))).collect();
+    let outputs: serde_json::Map<String, Value> = IoOutput::ALL
+        .iter()
+        .map(|o| (o.name().to_owned(), json!(outputs & o.bit() != 0)))
+        .collect();
+    json!({ "inputs": inputs, "outputs": outputs })
+}
+
+fn belt(flags_bits: u32, fault_code: u32, frequency_hz: f64) -> Value {
+    json!({
+        "frequency_hz": frequency_hz,
+        "flags": flags(flags_bits, &[
+            (belt_flags::RUNNING, "running"),
+            (belt_flags::AT_SPEED, "at_speed"),
+            (belt_flags::FAULT, "fault"),
+        ]),
+        "fault_code": fault_code,
+    })
+}
+
+impl Describe for IoState {
+    fn json(&self) -> Value {
+        let mut value = io_signals(self.inputs, self.outputs);
+        value["stamp"] = stamp(&self.stamp);
+        value["link"] = name_or(IoLink::from_code(self.link), IoLink::name, self.link);
+        value
+    }
+}
+
+impl Describe for BeltState {
+    fn json(&self) -> Value {
+        let mut value = belt(self.flags, self.fault_code, self.frequency_hz);
+        value["stamp"] = stamp(&self.stamp);
+        value["setpoint_hz"] = json!(self.setpoint_hz);
+        value
     }
 }
 
@@ -170,6 +213,10 @@ impl Describe for CellState {
             "view": self.view_index + 1, "views": self.view_count,
             "face_id": self.face_id, "face_position": self.face_position + 1,
             "faces": self.face_count, "attempt": self.attempt, "fault": self.fault.as_str(),
+            "io": (self.machine_known & machine_known::IO != 0)
+                .then(|| io_signals(self.io_inputs, self.io_outputs)),
+            "belt": (self.machine_known & machine_known::BELT != 0)
+                .then(|| belt(self.belt_flags, self.belt_fault_code, self.belt_frequency_hz)),
             "services": services,
         })
     }

@@ -128,7 +128,7 @@ pub fn run(
 
 fn draw(frame: &mut Frame<'_>, view: &View, domain: &Domain) {
     let [head, services, streams] =
-        Layout::vertical([Constraint::Length(4), Constraint::Min(8), Constraint::Length(8)])
+        Layout::vertical([Constraint::Length(5), Constraint::Min(8), Constraint::Length(8)])
             .areas(frame.area());
     let job = match &view.cell {
         Some(cell) => vec![
@@ -137,6 +137,7 @@ fn draw(frame: &mut Frame<'_>, view: &View, domain: &Domain) {
                 "fault: {}",
                 Some(cell.fault.as_str()).filter(|f| !f.is_empty()).unwrap_or("none")
             )),
+            Line::from(cell.machine_lines().join("   ")),
         ],
         None => vec![Line::from("no supervisor in this domain (no cell state)")],
     };

@@ -29,6 +29,12 @@ macro_rules! with_topic {
         } else if name == SENSOR_STATUS.name {
             let $t = &SENSOR_STATUS;
             Ok($fixed)
+        } else if name == IO_STATE.name {
+            let $t = &IO_STATE;
+            Ok($fixed)
+        } else if name == BELT_STATE.name {
+            let $t = &BELT_STATE;
+            Ok($fixed)
         } else if name == OBJECT_MODEL.name {
             let $t = &OBJECT_MODEL;
             Ok($fixed)

@@ -7,12 +7,14 @@
 
 mod cloud;
 mod common;
+mod drill;
 mod hold;
 mod latency;
 mod stream;
 
 use clap::Subcommand;
 
+pub use drill::{Drill, DrillArgs, When};
 pub use latency::{LatencyReport, Payload, Transport, WakeMode};
 
 /// The probe commands.
@@ -32,6 +34,9 @@ pub enum ProbeCommand {
     LatencySource(latency::SourceArgs),
     /// Receive time-stamped samples and report publish → receive latency.
     LatencySink(latency::SinkArgs),
+    /// Make the simulator's surroundings act: an emergency stop, the door, the air, the
+    /// feeder, a converter fault, a jammed gripper, the panel's buttons.
+    Drill(drill::DrillArgs),
 }
 
 /// Runs a probe command.
@@ -44,5 +49,6 @@ pub fn run(command: ProbeCommand) -> anyhow::Result<()> {
         ProbeCommand::Hold(args) => hold::hold(args),
         ProbeCommand::LatencySource(args) => latency::source(args),
         ProbeCommand::LatencySink(args) => latency::sink(args),
+        ProbeCommand::Drill(args) => drill::drill(args),
     }
 }

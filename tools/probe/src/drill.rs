@@ -1,0 +1,126 @@
+//! `sandcell probe drill`: tells the simulator to do what a real cell's surroundings do to it
+//! (an emergency stop, the guard door, the air, the feeder, a converter fault, a jammed gripper,
+//! the panel's buttons), now or at a moment the robot's motion picks: for tests, for
+//! commissioning the job's reactions, for training operators.
+
+use std::time::Duration;
+
+use clap::{Args, ValueEnum};
+use sandcell_ipc::msg::{IoInput, SimOp, SimRequest, SimTrigger};
+use sandcell_ipc::services::SIM_COMMAND;
+use serde_json::json;
+
+use crate::common::{emit, start};
+
+/// What happens.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Drill {
+    /// An emergency-stop button pressed: the chain opens (the drives lose their torque).
+    EstopOpen,
+    /// Every emergency-stop button released: the chain closes.
+    EstopClose,
+    /// The guard door opened.
+    DoorOpen,
+    /// The guard door closed.
+    DoorClose,
+    /// The air supply lost.
+    AirLost,
+    /// The air supply back.
+    AirBack,
+    /// The panel's reset button pressed (300 ms).
+    PressReset,
+    /// The panel's cycle start button pressed (300 ms).
+    PressStart,
+    /// The belt's converter trips (fault code `--code`).
+    BeltFault,
+    /// No more parts come to the dock.
+    FeederOff,
+    /// Parts come to the dock again.
+    FeederOn,
+    /// The gripper's cylinder jams where it is.
+    GripperJam,
+    /// The gripper's cylinder moves again.
+    GripperFree,
+}
+
+/// When.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum When {
+    /// From now.
+    Now,
+    /// From the next moment the object touches the belt.
+    InContact,
+    /// From the next moment the robot moves out of contact.
+    Moving,
+    /// From the next moment the robot rests out of contact, its drives enabled.
+    AtRest,
+}
+
+/// Arguments of `sandcell probe drill`.
+#[derive(Debug, Args)]
+pub struct DrillArgs {
+    /// What happens.
+    #[arg(value_enum)]
+    pub drill: Drill,
+    /// When it starts counting.
+    #[arg(long, value_enum, default_value = "now")]
+    pub when: When,
+    /// Cell time after `--when`, ms.
+    #[arg(long, default_value_t = 0)]
+    pub after_ms: u32,
+    /// The converter's fault code for `belt-fault`.
+    #[arg(long, default_value_t = 7)]
+    pub code: u32,
+}
+
+impl DrillArgs {
+    /// The simulator request of the drill.
+    pub fn request(&self, request_id: u64) -> SimRequest {
+        let (op, input, value) = match self.drill {
+            Drill::EstopOpen => (SimOp::HoldInput, IoInput::EstopClosed, 0),
+            Drill::EstopClose => (SimOp::ReleaseInput, IoInput::EstopClosed, 0),
+            Drill::DoorOpen => (SimOp::HoldInput, IoInput::DoorClosed, 0),
+            Drill::DoorClose => (SimOp::ReleaseInput, IoInput::DoorClosed, 0),
+            Drill::AirLost => (SimOp::HoldInput, IoInput::AirOk, 0),
+            Drill::AirBack => (SimOp::ReleaseInput, IoInput::AirOk, 0),
+            Drill::PressReset => (SimOp::PressButton, IoInput::Reset, 300),
+            Drill::PressStart => (SimOp::PressButton, IoInput::CycleStart, 300),
+            Drill::BeltFault => (SimOp::BeltFault, IoInput::GripperClosed, self.code),
+            Drill::FeederOff => (SimOp::Feeder, IoInput::GripperClosed, 0),
+            Drill::FeederOn => (SimOp::Feeder, IoInput::GripperClosed, 1),
+            Drill::GripperJam => (SimOp::JamGripper, IoInput::GripperClosed, 1),
+            Drill::GripperFree => (SimOp::JamGripper, IoInput::GripperClosed, 0),
+        };
+        let trigger = match self.when {
+            When::Now => SimTrigger::Now,
+            When::InContact => SimTrigger::InContact,
+            When::Moving => SimTrigger::Moving,
+            When::AtRest => SimTrigger::AtRest,
+        };
+        SimRequest {
+            request_id,
+            op: op.code(),
+            input: input.code(),
+            value,
+            trigger: trigger.code(),
+            delay_ms: self.after_ms,
+            reserved: 0,
+        }
+    }
+}
+
+/// Arms the drill in the simulator of the environment's domain; prints one JSON line.
+pub fn drill(args: DrillArgs) -> anyhow::Result<()> {
+    let rt = start("probe-drill")?;
+    let client = SIM_COMMAND.client(&rt.node)?;
+    let request = args.request(u64::from(std::process::id()));
+    let reply = client.call(request, Duration::from_secs(10)).map_err(|e| {
+        anyhow::anyhow!("no simulator answered ({e}): is `sandcell service sim` running here?")
+    })?;
+    if !reply.status.is_ok() {
+        anyhow::bail!("the simulator refused the drill: {}", reply.status.message.as_str());
+    }
+    let name = args.drill.to_possible_value().map(|v| v.get_name().to_owned());
+    let when = args.when.to_possible_value().map(|v| v.get_name().to_owned());
+    emit(&json!({ "drill": name, "when": when, "after_ms": args.after_ms, "armed": true }))
+}
