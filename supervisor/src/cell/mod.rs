@@ -604,9 +604,14 @@ impl Cell {
     /// the journal still could not take are handed to the user, so that none is lost.
     pub(crate) fn shut_down(mut self) -> (Vec<Record>, Reporter) {
         if !self.flush_journal() {
-            let lines =
+            let lines: Vec<String> =
                 self.journal_backlog.iter().filter_map(|r| serde_json::to_string(r).ok()).collect();
             let journal = self.journal.path().display().to_string();
+            // In the supervisor's log too: a batch outlives its terminal, and the console may
+            // be gone.
+            for line in &lines {
+                tracing::error!(%journal, record = %line, "a record the journal could not take");
+            }
             self.emit(report::Event::JournalUnwritten { journal, lines });
         }
         self.manager.shutdown();
