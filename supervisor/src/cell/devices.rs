@@ -443,6 +443,26 @@ impl Cell {
         Ok(())
     }
 
+    /// Best effort, at the end of a batch however it ends (done, fault, abort, shutdown): the
+    /// belt stopped, the back plate retracted, the cycle lamp off. The gripper keeps what it
+    /// holds.
+    pub(super) fn machine_to_rest(&mut self) {
+        let stop = BeltRequest {
+            request_id: self.request_id(),
+            setpoint_hz: 0.0,
+            op: BeltOp::Stop.code(),
+            reserved: 0,
+        };
+        if let Ok(pending) = self.belt.request(stop) {
+            let _ = self.belt.wait_reply(&pending, Duration::from_millis(500));
+        }
+        let outputs = [(IoOutput::BackPlateExtend, false), (IoOutput::CycleLamp, false)];
+        let request = IoRequest::set(self.request_id(), &outputs);
+        if let Ok(pending) = self.io.request(request) {
+            let _ = self.io.wait_reply(&pending, Duration::from_millis(500));
+        }
+    }
+
     /// After a converter fault in contact: the robot off the belt along the face's retract,
     /// best effort (a failure leaves it to the brake).
     pub(super) fn retract_after_belt_fault(&mut self, code: u32) {

@@ -600,9 +600,11 @@ impl Cell {
         self.record(Record::BatchEnded { how: how.to_owned(), reason: reason.to_owned() });
     }
 
-    /// Stops the process set; the batch's records and the reporter, for the report. Records
-    /// the journal still could not take are handed to the user, so that none is lost.
+    /// Puts the machine to rest and stops the process set; the batch's records and the
+    /// reporter, for the report. Records the journal still could not take are handed to the
+    /// user, so that none is lost.
     pub(crate) fn shut_down(mut self) -> (Vec<Record>, Reporter) {
+        self.machine_to_rest();
         if !self.flush_journal() {
             let lines: Vec<String> =
                 self.journal_backlog.iter().filter_map(|r| serde_json::to_string(r).ok()).collect();
