@@ -212,13 +212,9 @@ impl Devices {
         }
     }
 
-    fn input(&self, input: IoInput, robot: &RobotAt) -> bool {
+    /// True while `input` is set (a drill's hold over what the simulation says).
+    pub fn input(&self, input: IoInput, robot: &RobotAt) -> bool {
         self.holds[input as usize].unwrap_or_else(|| self.raw_input(input, robot))
-    }
-
-    /// True while `input` is set.
-    pub fn input_now(&self, input: IoInput, robot: &RobotAt) -> bool {
-        self.input(input, robot)
     }
 
     /// The I/O module's state (unstamped).
@@ -506,24 +502,24 @@ mod tests {
     #[test]
     fn the_gripper_takes_the_fed_part_at_the_dock_in_its_travel_time_and_leaves_it_there() {
         let mut d = Devices::at_power_on(params());
-        assert!(!d.input_now(IoInput::PartPresent, &DOCK));
+        assert!(!d.input(IoInput::PartPresent, &DOCK));
         run(&mut d, &DOCK, 500);
-        assert!(d.input_now(IoInput::PartPresent, &DOCK));
-        assert!(d.input_now(IoInput::CycleStart, &DOCK), "the feeder presses start");
+        assert!(d.input(IoInput::PartPresent, &DOCK));
+        assert!(d.input(IoInput::CycleStart, &DOCK), "the feeder presses start");
         set(&mut d, &[(IoOutput::GripperClose, true)]);
         run(&mut d, &DOCK, 149);
-        assert!(!d.input_now(IoInput::GripperClosed, &DOCK) && !d.holding());
+        assert!(!d.input(IoInput::GripperClosed, &DOCK) && !d.holding());
         run(&mut d, &DOCK, 1);
-        assert!(d.input_now(IoInput::GripperClosed, &DOCK) && d.holding());
+        assert!(d.input(IoInput::GripperClosed, &DOCK) && d.holding());
         // Away from the dock the part goes with the gripper.
-        assert!(!d.input_now(IoInput::PartPresent, &AWAY));
+        assert!(!d.input(IoInput::PartPresent, &AWAY));
         set(&mut d, &[(IoOutput::GripperClose, false), (IoOutput::GripperOpen, true)]);
         run(&mut d, &DOCK, 150);
-        assert!(d.input_now(IoInput::GripperOpen, &DOCK) && !d.holding());
-        assert!(d.input_now(IoInput::PartPresent, &DOCK), "the sanded part is on the dock");
+        assert!(d.input(IoInput::GripperOpen, &DOCK) && !d.holding());
+        assert!(d.input(IoInput::PartPresent, &DOCK), "the sanded part is on the dock");
         // The feeder swaps the part 500 ms after the fingers let go, and presses start.
         run(&mut d, &DOCK, 400);
-        assert!(d.input_now(IoInput::CycleStart, &DOCK), "a fresh part, start pressed");
+        assert!(d.input(IoInput::CycleStart, &DOCK), "a fresh part, start pressed");
         assert_eq!(d.parts_taken(), 1);
     }
 
@@ -532,19 +528,19 @@ mod tests {
         let mut d = Devices::at_power_on(params());
         set(&mut d, &[(IoOutput::GripperClose, true)]);
         run(&mut d, &AWAY, 200);
-        assert!(d.input_now(IoInput::GripperClosed, &AWAY) && !d.holding());
+        assert!(d.input(IoInput::GripperClosed, &AWAY) && !d.holding());
         let mut d = Devices::at_power_on(params());
         d.drill(&SimRequest { op: SimOp::Feeder.code(), value: 0, ..SimRequest::default() })
             .unwrap();
         run(&mut d, &DOCK, 600);
-        assert!(!d.input_now(IoInput::PartPresent, &DOCK), "no part fed");
+        assert!(!d.input(IoInput::PartPresent, &DOCK), "no part fed");
         let jam = SimRequest { op: SimOp::JamGripper.code(), value: 1, ..SimRequest::default() };
         d.drill(&jam).unwrap();
         run(&mut d, &DOCK, 1);
         set(&mut d, &[(IoOutput::GripperClose, true)]);
         run(&mut d, &DOCK, 500);
-        assert!(!d.input_now(IoInput::GripperClosed, &DOCK));
-        assert!(d.input_now(IoInput::GripperOpen, &DOCK), "jammed where it was");
+        assert!(!d.input(IoInput::GripperClosed, &DOCK));
+        assert!(d.input(IoInput::GripperOpen, &DOCK), "jammed where it was");
     }
 
     #[test]
@@ -585,13 +581,13 @@ mod tests {
         };
         d.drill(&open_chain).unwrap();
         run(&mut d, &AWAY, 100);
-        assert!(d.input_now(IoInput::EstopClosed, &AWAY), "not in contact yet");
+        assert!(d.input(IoInput::EstopClosed, &AWAY), "not in contact yet");
         let contact = RobotAt { in_contact: true, ..AWAY };
         // The first tick in contact counts as 0 ms.
         run(&mut d, &contact, 30);
-        assert!(d.input_now(IoInput::EstopClosed, &contact));
+        assert!(d.input(IoInput::EstopClosed, &contact));
         run(&mut d, &contact, 1);
-        assert!(!d.input_now(IoInput::EstopClosed, &contact), "opened 30 ms into the contact");
+        assert!(!d.input(IoInput::EstopClosed, &contact), "opened 30 ms into the contact");
         let release = SimRequest {
             op: SimOp::ReleaseInput.code(),
             input: IoInput::EstopClosed.code(),
@@ -599,7 +595,7 @@ mod tests {
         };
         d.drill(&release).unwrap();
         run(&mut d, &AWAY, 1);
-        assert!(d.input_now(IoInput::EstopClosed, &AWAY));
+        assert!(d.input(IoInput::EstopClosed, &AWAY));
         let bad = SimRequest { op: SimOp::PressButton.code(), input: 4, ..SimRequest::default() };
         assert!(d.drill(&bad).unwrap_err().contains("not a button"));
         assert!(d.drill(&SimRequest { op: 77, ..SimRequest::default() }).is_err());
@@ -611,7 +607,7 @@ mod tests {
         assert!((d.back_plate_gap_m() - 0.01).abs() < 1e-12);
         set(&mut d, &[(IoOutput::BackPlateExtend, true)]);
         run(&mut d, &AWAY, 150);
-        assert!(d.input_now(IoInput::BackPlateExtended, &AWAY));
+        assert!(d.input(IoInput::BackPlateExtended, &AWAY));
         assert_eq!(d.back_plate_gap_m(), 0.0);
         // Without air nothing moves.
         let no_air = SimRequest {
@@ -623,6 +619,6 @@ mod tests {
         d.drill(&no_air).unwrap();
         set(&mut d, &[(IoOutput::BackPlateExtend, false)]);
         run(&mut d, &AWAY, 300);
-        assert!(d.input_now(IoInput::BackPlateExtended, &AWAY));
+        assert!(d.input(IoInput::BackPlateExtended, &AWAY));
     }
 }

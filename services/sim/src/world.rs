@@ -276,7 +276,7 @@ impl World {
     }
 
     fn input(&self, input: IoInput) -> bool {
-        self.devices.input_now(input, &self.robot_at())
+        self.devices.input(input, &self.robot_at())
     }
 
     /// The I/O module's state for the current tick.

@@ -77,19 +77,19 @@ impl DrillArgs {
     /// The simulator request of the drill.
     pub fn request(&self, request_id: u64) -> SimRequest {
         let (op, input, value) = match self.drill {
-            Drill::EstopOpen => (SimOp::HoldInput, IoInput::EstopClosed, 0),
-            Drill::EstopClose => (SimOp::ReleaseInput, IoInput::EstopClosed, 0),
-            Drill::DoorOpen => (SimOp::HoldInput, IoInput::DoorClosed, 0),
-            Drill::DoorClose => (SimOp::ReleaseInput, IoInput::DoorClosed, 0),
-            Drill::AirLost => (SimOp::HoldInput, IoInput::AirOk, 0),
-            Drill::AirBack => (SimOp::ReleaseInput, IoInput::AirOk, 0),
-            Drill::PressReset => (SimOp::PressButton, IoInput::Reset, 300),
-            Drill::PressStart => (SimOp::PressButton, IoInput::CycleStart, 300),
-            Drill::BeltFault => (SimOp::BeltFault, IoInput::GripperClosed, self.code),
-            Drill::FeederOff => (SimOp::Feeder, IoInput::GripperClosed, 0),
-            Drill::FeederOn => (SimOp::Feeder, IoInput::GripperClosed, 1),
-            Drill::GripperJam => (SimOp::JamGripper, IoInput::GripperClosed, 1),
-            Drill::GripperFree => (SimOp::JamGripper, IoInput::GripperClosed, 0),
+            Drill::EstopOpen => (SimOp::HoldInput, Some(IoInput::EstopClosed), 0),
+            Drill::EstopClose => (SimOp::ReleaseInput, Some(IoInput::EstopClosed), 0),
+            Drill::DoorOpen => (SimOp::HoldInput, Some(IoInput::DoorClosed), 0),
+            Drill::DoorClose => (SimOp::ReleaseInput, Some(IoInput::DoorClosed), 0),
+            Drill::AirLost => (SimOp::HoldInput, Some(IoInput::AirOk), 0),
+            Drill::AirBack => (SimOp::ReleaseInput, Some(IoInput::AirOk), 0),
+            Drill::PressReset => (SimOp::PressButton, Some(IoInput::Reset), 300),
+            Drill::PressStart => (SimOp::PressButton, Some(IoInput::CycleStart), 300),
+            Drill::BeltFault => (SimOp::BeltFault, None, self.code),
+            Drill::FeederOff => (SimOp::Feeder, None, 0),
+            Drill::FeederOn => (SimOp::Feeder, None, 1),
+            Drill::GripperJam => (SimOp::JamGripper, None, 1),
+            Drill::GripperFree => (SimOp::JamGripper, None, 0),
         };
         let trigger = match self.when {
             When::Now => SimTrigger::Now,
@@ -100,7 +100,8 @@ impl DrillArgs {
         SimRequest {
             request_id,
             op: op.code(),
-            input: input.code(),
+            // The input a drill concerns; 0 for one that concerns none.
+            input: input.map_or(0, IoInput::code),
             value,
             trigger: trigger.code(),
             delay_ms: self.after_ms,
