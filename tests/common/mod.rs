@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 pub mod cell;
+pub mod netns;
 pub mod stray;
 
 use std::io::{BufRead, BufReader};

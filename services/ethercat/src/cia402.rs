@@ -71,6 +71,9 @@ pub mod error_code {
     /// Life guard or heartbeat error: the MainDevice's process data stopped (sync manager
     /// watchdog).
     pub const COMMUNICATION_LOST: u16 = 0x8130;
+    /// Device specific (the emulated drives'): the safe torque off input is open, the power
+    /// stage cannot be on. A real drive reports this with its maker's own code.
+    pub const SAFE_TORQUE_OFF: u16 = 0xFF10;
 }
 
 /// Quick stop option code 2: stop on the quick stop ramp, then switch on disabled.

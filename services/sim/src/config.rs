@@ -6,6 +6,8 @@ use sandcell_cell::CellGeometry;
 use sandcell_ipc::runtime::{ClockMode, RealtimeConfig};
 use serde::{Deserialize, Serialize};
 
+use sandcell_ethercat::emulator::SegmentConfig;
+
 use crate::devices::{ConverterParams, CylinderParams, DeviceParams, FeederParams};
 use crate::dynamics::RobotParams;
 use crate::scanner::ScannerParams;
@@ -114,6 +116,9 @@ pub struct SimConfig {
     pub converter: ConverterParams,
     /// The part feeder at the dock.
     pub feeder: FeederParams,
+    /// The robot's drives as EtherCAT SubDevices on a network interface (`interface` empty:
+    /// the robot is served over iceoryx2).
+    pub ethercat: SegmentConfig,
 }
 
 /// The back plate behind the belt: a pneumatic cylinder.
@@ -164,6 +169,7 @@ impl Default for SimConfig {
             back_plate: BackPlateParams::default(),
             converter: ConverterParams::default(),
             feeder: FeederParams::default(),
+            ethercat: SegmentConfig::default(),
         }
     }
 }
@@ -229,6 +235,7 @@ impl SimConfig {
         if !(1..=64).contains(&self.drive.substeps) {
             return Err(format!("drive.substeps = {}: give 1..=64", self.drive.substeps));
         }
+        self.ethercat.validate()?;
         if self.drive.watchdog_ms == 0 {
             return Err("drive.watchdog-ms = 0: give at least 1".into());
         }

@@ -12,12 +12,14 @@
 //! - [`devices`]: the gripper, the back plate, the belt's converter, the safety circuit, the
 //!   operator panel and the part feeder, and the drills that change them;
 //! - [`world`]: all of it advanced tick by tick, without IPC;
+//! - [`drives`]: the world behind emulated EtherCAT drives (their torques in, its motion out);
 //! - [`service`]: the process: clocks (realtime, lockstep), watchdog, ports.
 
 pub mod coat;
 pub mod config;
 pub mod contact;
 pub mod devices;
+pub mod drives;
 pub mod dynamics;
 pub mod object;
 pub mod scanner;

@@ -4,8 +4,8 @@
 
 use core::time::Duration;
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 
 use anyhow::Context;
 use clap::Args;
@@ -25,7 +25,11 @@ use sandcell_ipc::services::{
     SCANNER_CLOUD, SCANNER_COMMAND, SENSOR_COMMAND, SIM_COMMAND, WRENCH,
 };
 
+use sandcell_ethercat::emulator::Segment;
+use sandcell_ethercat::link::RawLink;
+
 use crate::config::SimConfig;
+use crate::drives::DriveCoupling;
 use crate::object::Object;
 use crate::scanner::{Profile, Scanner};
 use crate::world::{BrakeCause, Snapshot, World};
@@ -62,6 +66,11 @@ pub struct SimArgs {
     /// as at power-on: the gripper open at the dock, the plate retracted, the belt stopped.
     #[arg(long)]
     pub machine_ready: bool,
+    /// Serve the robot as EtherCAT drives on this network interface (overrides the config's
+    /// `ethercat.interface`) instead of over iceoryx2: the cell's EtherCAT driver, or any
+    /// EtherCAT MainDevice, drives it there.
+    #[arg(long, value_name = "INTERFACE")]
+    pub ethercat: Option<String>,
     /// The devices to serve, comma-separated: robot (always), sensor, scanner, io, belt. A
     /// device left out is served by its hardware driver (the Net F/T driver, the scanner from
     /// files, …).
@@ -157,6 +166,9 @@ impl SimArgs {
         if let Some(profile) = self.profile {
             config.scanner.profile = profile;
         }
+        if let Some(interface) = &self.ethercat {
+            config.ethercat.interface = interface.clone();
+        }
         config.validate().map_err(|message| anyhow::anyhow!("sim config: {message}"))?;
         Ok(config)
     }
@@ -225,7 +237,11 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     } else {
         World::at_power_on(config.clone(), object)
     };
-    let result = tick_loop(&mut rt, &mut world, &mut served, &snapshot_rx, args.max_ticks);
+    let result = if config.ethercat.interface.is_empty() {
+        tick_loop(&mut rt, &mut world, &mut served, &snapshot_rx, args.max_ticks)
+    } else {
+        ethercat_loop(&mut rt, &mut world, &mut served, &snapshot_rx, args.max_ticks)
+    };
     rt.shutdown_flag().store(true, Ordering::Relaxed);
     drop(snapshot_rx);
     served.set(&rt.node, 0)?;
@@ -400,7 +416,7 @@ fn tick_loop(
                     let at = tick.deadline_ns + i * ticker.period_ns();
                     publish(world, &mut joint_state, served, at)?;
                 }
-                serve(world, &rt.node, &robot, &drills, served, snapshots, mono_now_ns())?;
+                serve(world, &rt.node, Some(&robot), &drills, served, snapshots, mono_now_ns())?;
             }
         }
         rt.clock.observe(cell_time(world));
@@ -416,6 +432,155 @@ fn tick_loop(
     Ok(())
 }
 
+/// The robot as EtherCAT drives on a network interface: the world ticks under the drives'
+/// torques. In lockstep every process-data exchange is one tick (the MainDevice's cycle is
+/// the clock) and returns the state its own command led to; in realtime the world follows
+/// wall time at 1 kHz with the drives' latest outputs, and a thread of its own answers the
+/// frames. Either way a MainDevice that stops exchanging trips the drives' sync manager
+/// watchdog. Device requests, drills and scans are served as over iceoryx2.
+fn ethercat_loop(
+    rt: &mut Runtime,
+    world: &mut World,
+    served: &mut Served,
+    snapshots: &Receiver<SnapshotRequest>,
+    max_ticks: Option<u64>,
+) -> anyhow::Result<()> {
+    let config = world.config().ethercat.clone();
+    let link = RawLink::open(&config.interface)
+        .context("serving the robot as EtherCAT drives (ethercat.interface, --ethercat)")?;
+    let drills = SIM_COMMAND.server(&rt.node)?;
+    let segment = Arc::new(Mutex::new(Segment::new(config.drives, config.distributed_clocks)));
+    let started = std::time::Instant::now();
+    let host_ns = move || started.elapsed().as_nanos() as u64;
+    let mut coupling = DriveCoupling::default();
+    DriveCoupling::feedback(world, lock(&segment).drives_mut());
+    let mode = world.config().clock;
+    tracing::info!(interface = %config.interface, clock = mode.name(), "serving the robot as EtherCAT drives");
+    rt.heartbeat.set_state(ServiceState::Ready);
+    rt.heartbeat.beat(0)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut link = Some(link);
+    // Realtime: the frames are answered on a thread of their own; the world ticks here.
+    let answering = match (mode, link.take()) {
+        (ClockMode::Realtime, Some(link)) => {
+            let (segment, stop) = (segment.clone(), stop.clone());
+            let thread = std::thread::Builder::new()
+                .name("ethercat".into())
+                .spawn(move || answer_frames(&link, &segment, &stop, &host_ns))
+                .context("starting the EtherCAT thread")?;
+            Some(thread)
+        }
+        (_, taken) => {
+            link = taken;
+            None
+        }
+    };
+    let mut ticker = Ticker::new(1_000_000);
+    let (mut buffer, mut dropped) = (vec![0u8; FRAME_BUFFER], 0u64);
+    let mut run = || -> anyhow::Result<()> {
+        while !rt.shutdown_requested() && max_ticks.is_none_or(|max| world.tick() < max) {
+            let started = mono_now_ns();
+            let (mut ticked, mut missed) = (0u64, 0);
+            if let Some(link) = &link {
+                let mut published = Ok(());
+                let mut segment = lock(&segment);
+                segment.answer(
+                    link,
+                    &mut buffer,
+                    Duration::from_millis(5),
+                    &host_ns,
+                    &mut dropped,
+                    &mut |drives| {
+                        coupling.tick(world, drives);
+                        ticked += 1;
+                        if published.is_ok() {
+                            published = publish_surroundings(world, served, world.cell_time_ns());
+                        }
+                    },
+                )?;
+                published?;
+                segment.poll(host_ns());
+            } else {
+                let tick = ticker.wait();
+                missed = tick.missed;
+                for i in 0..=tick.missed {
+                    coupling.tick(world, lock(&segment).drives_mut());
+                    publish_surroundings(world, served, tick.deadline_ns + i * ticker.period_ns())?;
+                }
+                ticked = 1;
+            }
+            let now = match mode {
+                ClockMode::Lockstep => world.cell_time_ns(),
+                ClockMode::Realtime => mono_now_ns(),
+            };
+            serve(world, &rt.node, None, &drills, served, snapshots, now)?;
+            rt.clock.observe(now);
+            if ticked > 0 {
+                rt.heartbeat.record_tick(mono_now_ns() - started, missed);
+            }
+            rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
+        }
+        Ok(())
+    };
+    let result = run();
+    stop.store(true, Ordering::Relaxed);
+    if let Some(thread) = answering {
+        dropped += thread.join().unwrap_or(0);
+    }
+    if dropped > 0 {
+        tracing::warn!(dropped, "frames that were not well-formed EtherCAT frames were dropped");
+    }
+    result
+}
+
+/// Room for one Ethernet frame.
+const FRAME_BUFFER: usize = 1536;
+
+/// The segment, however a panicking holder left it (its state stays consistent per frame).
+fn lock(segment: &Mutex<Segment>) -> std::sync::MutexGuard<'_, Segment> {
+    segment.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Realtime: answers frames until `stop`, checking the watchdogs between them; the frames
+/// dropped.
+fn answer_frames(
+    link: &RawLink,
+    segment: &Mutex<Segment>,
+    stop: &AtomicBool,
+    host_ns: &dyn Fn() -> u64,
+) -> u64 {
+    let (mut buffer, mut dropped) = (vec![0u8; FRAME_BUFFER], 0u64);
+    while !stop.load(Ordering::Relaxed) {
+        // Waiting for a frame holds no lock; only its processing does.
+        let len = match link.receive(&mut buffer, Duration::from_millis(2)) {
+            Ok(Some(len)) => len,
+            Ok(None) => {
+                lock(segment).poll(host_ns());
+                continue;
+            }
+            Err(error) => {
+                tracing::error!(%error, interface = link.interface(), "the EtherCAT link failed");
+                return dropped;
+            }
+        };
+        let frame = &mut buffer[..len];
+        let processed = lock(segment).process(frame, host_ns(), &mut |_| {});
+        match processed {
+            Ok(_) => {
+                if let Err(error) = link.send(frame) {
+                    tracing::warn!(%error, "an EtherCAT frame could not be sent back");
+                }
+            }
+            Err(error) => {
+                dropped += 1;
+                tracing::debug!(%error, "frame dropped");
+            }
+        }
+        lock(segment).poll(host_ns());
+    }
+    dropped
+}
+
 fn publish(
     world: &mut World,
     joint_state: &mut sandcell_ipc::port::Sender<sandcell_ipc::msg::JointState>,
@@ -424,18 +589,27 @@ fn publish(
 ) -> anyhow::Result<()> {
     let mut state = world.joint_state();
     state.stamp.cell_time_ns = cell_time_ns;
-    let mut sample = world.wrench();
-    sample.stamp.cell_time_ns = cell_time_ns;
     // The wrench and the devices first: a controller woken by the joint state then finds the
     // same tick's wrench (a controller that took the previous tick's would close its force
     // loop with a tick of delay, and in lockstep its run would depend on the scheduler), and
     // a supervisor told of a stop finds the I/O state that caused it.
+    publish_surroundings(world, served, cell_time_ns)?;
+    joint_state.send(state)?;
+    Ok(())
+}
+
+/// Everything of a tick but the joint state: the wrench and the devices' states.
+fn publish_surroundings(
+    world: &mut World,
+    served: &mut Served,
+    cell_time_ns: u64,
+) -> anyhow::Result<()> {
+    let mut sample = world.wrench();
+    sample.stamp.cell_time_ns = cell_time_ns;
     if let Some(wrench) = &mut served.wrench {
         wrench.send(sample)?;
     }
-    publish_devices(world, served, cell_time_ns)?;
-    joint_state.send(state)?;
-    Ok(())
+    publish_devices(world, served, cell_time_ns)
 }
 
 /// The I/O module's and the converter's state, when it changed or its period is up.
@@ -485,7 +659,7 @@ fn wait_for_command(
             }
         }
         let now = world.cell_time_ns();
-        serve(world, &rt.node, streams.robot, streams.drills, served, snapshots, now)?;
+        serve(world, &rt.node, Some(streams.robot), streams.drills, served, snapshots, now)?;
         // A controller that starts after this tick's state was published gets it now.
         streams.joint_state.connect_new_receivers()?;
         if let Some(wrench) = &served.wrench {
@@ -515,13 +689,15 @@ fn wait_for_command(
 fn serve(
     world: &mut World,
     node: &sandcell_ipc::port::CellNode,
-    robot: &Server<DeviceRequest, DeviceReply>,
+    robot: Option<&Server<DeviceRequest, DeviceReply>>,
     drills: &Server<SimRequest, DeviceReply>,
     served: &mut Served,
     snapshots: &Receiver<SnapshotRequest>,
     now: u64,
 ) -> anyhow::Result<()> {
-    while let Some(request) = robot.receive()? {
+    while let Some(robot) = robot
+        && let Some(request) = robot.receive()?
+    {
         let asked = *request.payload();
         let status = if DeviceOp::from_code(asked.op) == Some(DeviceOp::Serve) {
             match served.set(node, asked.arg) {

@@ -11,18 +11,24 @@ use crate::cia402::{
 };
 
 /// What one emulated drive is.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct DriveSpec {
     /// The identity it reports.
     pub identity: Identity,
     /// Its configured station alias (SII word 4).
     pub alias: u16,
-    /// Its name (SII and 0x1008).
+    /// Its name (SII and 0x1008): the product's, the same for drives of one kind.
+    #[serde(default = "default_name")]
     pub name: String,
     /// How its units relate to the joint's.
     pub scale: AxisScale,
     /// Its torque limit (0x6072), per mille of the rated torque.
     pub max_torque_per_mille: u16,
+}
+
+fn default_name() -> String {
+    "sandcell servo drive".to_owned()
 }
 
 /// Mapping entries a PDO may hold.

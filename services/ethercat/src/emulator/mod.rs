@@ -3,6 +3,7 @@
 //! through them on a network interface, so that a real MainDevice (the cell's driver, SOEM)
 //! can be run against the plant without a machine.
 //!
+//! - [`config`]: the segment's configuration (the simulator's `[ethercat]`);
 //! - [`esc`]: one ESC: registers, AL state machine, SII interface, sync managers, FMMUs,
 //!   watchdog, distributed-clock registers;
 //! - [`sii`]: the SII EEPROM image;
@@ -12,11 +13,13 @@
 //! - [`segment`]: the line of drives the frames pass through.
 
 pub mod coe;
+pub mod config;
 pub mod drive;
 pub mod esc;
 pub mod od;
 pub mod segment;
 pub mod sii;
 
+pub use config::SegmentConfig;
 pub use drive::{Drive, DriveSpec};
 pub use segment::{Processed, Segment};

@@ -1,0 +1,434 @@
+//! The robot as EtherCAT drives, checked against a MainDevice no one here wrote: SOEM,
+//! through the `pysoem` package from PyPI (installed by the test into a temporary folder).
+//! Each test makes a network namespace of its own with a veth pair inside and runs everything
+//! there; nothing outside the namespace is touched.
+//!
+//! - The emulated drives alone (in a thread of the test): SOEM scans the segment, finds four
+//!   drives with their identity, reads their SII and their PDO mapping over CoE, finds
+//!   distributed clocks, maps the process data, brings them to OP, walks a drive's CiA 402
+//!   state machine to operation enabled and sees its joint move under a commanded torque.
+//! - The simulator serving its robot as EtherCAT drives (`sandcell service sim --ethercat`,
+//!   lockstep): the same start-up, and a torque step on x whose every sample is the position
+//!   the simulator's own world predicts for the same commands.
+//!
+//! Needs root (namespaces, raw sockets), as CI has; elsewhere it says so and passes.
+
+mod common;
+
+use std::process::Stdio;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use common::TempFolder;
+use common::netns::{Namespace, enter, pip_install, root_user};
+use sandcell_ethercat::al::AlState;
+use sandcell_ethercat::cia402::AxisScale;
+use sandcell_ethercat::emulator::sii::Identity;
+use sandcell_ethercat::emulator::{Drive, DriveSpec, Segment};
+use sandcell_ethercat::link::RawLink;
+use sandcell_ipc::testing::TestDomain;
+use sandcell_sim::config::SimConfig;
+use sandcell_sim::drives::DriveCoupling;
+use sandcell_sim::object::Object;
+use sandcell_sim::world::World;
+
+const VENDOR: u32 = 0x0000_0AB5;
+const PRODUCT: u32 = 0x5343_0402;
+
+fn specs() -> Vec<DriveSpec> {
+    (0..4)
+        .map(|i| DriveSpec {
+            identity: Identity { vendor: VENDOR, product: PRODUCT, revision: 3, serial: 100 + i },
+            alias: 0,
+            name: "sandcell servo drive".to_owned(),
+            scale: AxisScale {
+                counts_per_unit: 1e6,
+                rated_torque_nm: 1.0,
+                effort_per_motor_torque: 10.0,
+            },
+            max_torque_per_mille: 3000,
+        })
+        .collect()
+}
+
+const EMULATOR_SCRIPT: &str = r#"
+import json, sys, time
+import pysoem
+
+m = pysoem.Master()
+m.open(sys.argv[1])
+out = {"found": m.config_init()}
+out["slaves"] = [
+    {"man": s.man, "id": s.id, "rev": s.rev, "name": s.name,
+     "identity": int.from_bytes(s.sdo_read(0x1018, 2), "little"),
+     "rx": s.sdo_read(0x1C12, 1).hex(), "rx_entries": s.sdo_read(0x1600, 0)[0]}
+    for s in m.slaves]
+out["dc"] = m.config_dc()
+out["iomap"] = m.config_map()
+out["safeop"] = m.state_check(pysoem.SAFEOP_STATE, 2_000_000)
+m.state = pysoem.OP_STATE
+m.send_processdata()
+m.receive_processdata(2000)
+m.write_state()
+deadline = time.time() + 5
+while time.time() < deadline:
+    m.send_processdata()
+    m.receive_processdata(2000)
+    if m.state_check(pysoem.OP_STATE, 1000) == pysoem.OP_STATE:
+        break
+out["op"] = m.read_state()
+out["states"] = [s.state for s in m.slaves]
+
+def exchange(controlword, torque):
+    for s in m.slaves:
+        s.output = controlword.to_bytes(2, "little") + torque.to_bytes(2, "little", signed=True) + bytes([10, 0])
+    m.send_processdata()
+    wkc = m.receive_processdata(2000)
+    s = m.slaves[0].input
+    return wkc, int.from_bytes(s[0:2], "little"), int.from_bytes(s[2:6], "little", signed=True)
+
+walk = [exchange(cw, 0) for cw in (0x06, 0x07, 0x0F)]
+out["walk"] = [status for _, status, _ in walk]
+out["expected_wkc"] = m.expected_wkc
+before = exchange(0x0F, 0)[2]
+moved = [exchange(0x0F, 200)[2] for _ in range(10)]
+out["positions"] = [before] + moved
+m.state = pysoem.INIT_STATE
+m.write_state()
+m.close()
+print(json.dumps(out))
+"#;
+
+#[test]
+fn soem_finds_four_emulated_drives_maps_them_reaches_op_and_moves_a_joint() {
+    if !root_user() {
+        println!("not root: no network namespace of the test's own, nothing checked");
+        return;
+    }
+    let dir = TempFolder::new("soem-emulator");
+    let site = pip_install(&dir.0, "pysoem");
+
+    let ns = Namespace::new("soem");
+    let stop = Arc::new(AtomicBool::new(false));
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let drives = {
+        let (stop, ns_name, drive_end) = (stop.clone(), ns.name.clone(), ns.drive_end.clone());
+        std::thread::spawn(move || {
+            enter(&ns_name);
+            let link = RawLink::open(&drive_end).expect("the drives' end of the veth pair");
+            ready_tx.send(()).unwrap();
+            let mut segment = Segment::new(specs(), true);
+            let start = Instant::now();
+            let now = move || start.elapsed().as_nanos() as u64;
+            let mut buffer = vec![0u8; 2048];
+            let (mut frames, mut exchanges, mut dropped) = (0u64, 0u64, 0u64);
+            // The plant: each joint moves 1 µm per exchange and per newton of its effort.
+            let mut positions = [0.0f64; 4];
+            while !stop.load(Ordering::Relaxed) {
+                let answered = segment
+                    .answer(
+                        &link,
+                        &mut buffer,
+                        Duration::from_millis(10),
+                        &now,
+                        &mut dropped,
+                        &mut |drives| {
+                            for (drive, q) in drives.iter_mut().zip(&mut positions) {
+                                let effort = drive.effort().unwrap_or(0.0);
+                                *q += effort * 1e-6;
+                                drive.set_feedback(*q, 0.0, effort);
+                            }
+                        },
+                    )
+                    .expect("the drives' link");
+                if let Some(processed) = answered {
+                    frames += 1;
+                    exchanges += u64::from(processed.exchange);
+                }
+                segment.poll(now());
+            }
+            (frames, exchanges, dropped)
+        })
+    };
+    ready_rx.recv_timeout(Duration::from_secs(10)).expect("the drives' link opened");
+
+    let python = ns
+        .command("python3")
+        .args(["-c", EMULATOR_SCRIPT, &ns.main_end])
+        .env("PYTHONPATH", &site)
+        .output()
+        .unwrap();
+    stop.store(true, Ordering::Relaxed);
+    let (frames, exchanges, dropped) = drives.join().unwrap();
+    let stdout = String::from_utf8_lossy(&python.stdout);
+    assert!(python.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&python.stderr));
+    let out: serde_json::Value = serde_json::from_str(stdout.trim()).expect("SOEM's report");
+    assert_eq!(out["found"], 4, "{out}");
+    for slave in out["slaves"].as_array().unwrap() {
+        assert_eq!(
+            (slave["man"].as_u64(), slave["id"].as_u64()),
+            (Some(VENDOR.into()), Some(PRODUCT.into())),
+            "{slave}"
+        );
+        assert_eq!(slave["rev"], 3);
+        assert_eq!(slave["name"], "sandcell servo drive");
+        assert_eq!(slave["identity"].as_u64(), Some(PRODUCT.into()), "0x1018:02 over CoE");
+        assert_eq!(slave["rx"], "0016", "0x1C12:01 = 0x1600");
+        assert_eq!(slave["rx_entries"], 4);
+    }
+    assert_eq!(out["dc"], 1, "distributed clocks found: {out}");
+    assert_eq!(out["iomap"], 4 * (6 + 14), "the mapping SOEM read over CoE: {out}");
+    assert_eq!(out["safeop"], 4, "SAFE-OP");
+    assert_eq!(out["op"], 8, "OP: {out}");
+    assert!(out["states"].as_array().unwrap().iter().all(|s| s == 8), "{out}");
+    let walk: Vec<u64> =
+        out["walk"].as_array().unwrap().iter().map(|s| s.as_u64().unwrap() & 0x6F).collect();
+    assert_eq!(walk, [0x21, 0x23, 0x27], "ready to switch on, switched on, operation enabled");
+    // 200 ‰ of 1 N·m through 10 N per N·m: 2 N, 2 µm (2 counts) per exchange.
+    let positions: Vec<i64> =
+        out["positions"].as_array().unwrap().iter().map(|p| p.as_i64().unwrap()).collect();
+    let steps: Vec<i64> = positions.windows(2).map(|w| w[1] - w[0]).collect();
+    assert_eq!(steps, vec![2; 10], "{positions:?}");
+    assert!(exchanges >= 14 && frames > exchanges, "{frames} frames, {exchanges} exchanges");
+    assert_eq!(dropped, 0);
+}
+
+/// SOEM against the simulator: start-up, then every exchange logged (controlword and torque
+/// sent to axis 1, working counter, statusword and position back).
+const SIM_SCRIPT: &str = r#"
+import json, sys, time
+import pysoem
+
+m = pysoem.Master()
+m.open(sys.argv[1])
+deadline = time.time() + 30
+found = 0
+while time.time() < deadline and found != 4:
+    found = m.config_init()
+m.config_dc()
+iomap = m.config_map()
+safeop = m.state_check(pysoem.SAFEOP_STATE, 2_000_000)
+log = []
+
+def exchange(controlword, torque):
+    for i, s in enumerate(m.slaves):
+        t = torque if i == 0 else 0
+        s.output = controlword.to_bytes(2, "little") + t.to_bytes(2, "little", signed=True) + bytes([10, 0])
+    m.send_processdata()
+    wkc = m.receive_processdata(50_000)
+    s = m.slaves[0].input
+    log.append([controlword, torque, wkc, int.from_bytes(s[0:2], "little"), int.from_bytes(s[2:6], "little", signed=True)])
+
+exchange(0, 0)
+m.state = pysoem.OP_STATE
+m.write_state()
+for _ in range(500):
+    exchange(0, 0)
+    if m.state_check(pysoem.OP_STATE, 1000) == pysoem.OP_STATE:
+        break
+op = m.read_state()
+for cw in (0x06, 0x07, 0x0F):
+    exchange(cw, 0)
+for _ in range(200):
+    exchange(0x0F, 100)
+m.state = pysoem.INIT_STATE
+m.write_state()
+m.close()
+print(json.dumps({"found": found, "iomap": iomap, "safeop": safeop, "op": op, "expected_wkc": m.expected_wkc, "log": log}))
+"#;
+
+#[test]
+fn soem_drives_the_simulated_robot_and_every_position_is_the_one_the_simulator_predicts() {
+    if !root_user() {
+        println!("not root: no network namespace of the test's own, nothing checked");
+        return;
+    }
+    let dir = TempFolder::new("soem-sim");
+    let site = pip_install(&dir.0, "pysoem");
+    let ns = Namespace::new("soemsim");
+    let domain = TestDomain::new("ecsim");
+    let mut sim = ns.command(env!("CARGO_BIN_EXE_sandcell"));
+    sim.args(["service", "sim", "--clock", "lockstep", "--ethercat", &ns.drive_end])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .env("SANDCELL_LOG", "warn");
+    for (key, value) in domain.env() {
+        sim.env(key, value);
+    }
+    let mut sim = sim.spawn().expect("the simulator in the namespace");
+    let python = ns
+        .command("python3")
+        .args(["-c", SIM_SCRIPT, &ns.main_end])
+        .env("PYTHONPATH", &site)
+        .output()
+        .unwrap();
+    // SAFETY: plain syscall on the process this test started.
+    unsafe { libc::kill(sim.id() as libc::pid_t, libc::SIGTERM) };
+    let status = sim.wait().unwrap();
+    let stdout = String::from_utf8_lossy(&python.stdout);
+    assert!(python.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&python.stderr));
+    assert!(status.success(), "the simulator stopped on SIGTERM: {status}");
+    let out: serde_json::Value = serde_json::from_str(stdout.trim()).expect("SOEM's report");
+    assert_eq!(out["found"], 4, "{out}");
+    assert_eq!(out["iomap"], 4 * (6 + 14), "{out}");
+    assert_eq!((out["safeop"].as_u64(), out["op"].as_u64()), (Some(4), Some(8)), "{out}");
+    let log: Vec<[i64; 5]> = serde_json::from_value(out["log"].clone()).unwrap();
+    assert!(log.iter().all(|e| e[2] == 12), "every exchange read and wrote all four drives");
+
+    // The same commands on the simulator's own world, through the same drive application.
+    let config = SimConfig::default();
+    let object = Object::load(&config.object).unwrap();
+    let mut world = World::at_power_on(config.clone(), object);
+    let mut drives: Vec<Drive> = config.ethercat.drives.iter().cloned().map(Drive::new).collect();
+    for drive in &mut drives {
+        for to in [AlState::PreOp, AlState::SafeOp, AlState::Op] {
+            drive.al_changed(to, (6, 14)).unwrap();
+        }
+    }
+    let mut coupling = DriveCoupling::default();
+    DriveCoupling::feedback(&world, &mut drives);
+    let scale = config.ethercat.drives[0].scale;
+    let mut moved = 0;
+    for (k, [controlword, torque, _, status, position]) in log.iter().copied().enumerate() {
+        for (i, drive) in drives.iter_mut().enumerate() {
+            let mut outputs = [0u8; 6];
+            outputs[0..2].copy_from_slice(&(controlword as u16).to_le_bytes());
+            let t = if i == 0 { torque as i16 } else { 0 };
+            outputs[2..4].copy_from_slice(&t.to_le_bytes());
+            outputs[4] = 10;
+            drive.write_outputs(&outputs);
+            drive.cycle();
+        }
+        coupling.tick(&mut world, &mut drives);
+        let mut inputs = [0u8; 14];
+        drives[0].read_inputs(&mut inputs);
+        let predicted = i32::from_le_bytes(inputs[2..6].try_into().unwrap());
+        let predicted_status = u16::from_le_bytes([inputs[0], inputs[1]]);
+        assert_eq!(
+            (status as u16 & 0x6F, position as i32),
+            (predicted_status & 0x6F, predicted),
+            "exchange {k}: SOEM read what the world predicts"
+        );
+        moved = moved.max((position as i32 - log[0][4] as i32).abs());
+    }
+    // 100 ‰ on x: 40 N for 200 ms moves the carriage by millimetres.
+    assert!(scale.position(moved) > 1e-3, "x moved {} m", scale.position(moved));
+    drop(sim);
+    assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
+}
+
+/// SOEM against the simulator in realtime: the joint moves under a torque; the MainDevice
+/// falls silent longer than the drives' sync manager watchdog; then recovers them.
+const REALTIME_SCRIPT: &str = r#"
+import json, sys, time
+import pysoem
+
+m = pysoem.Master()
+m.open(sys.argv[1])
+deadline = time.time() + 30
+found = 0
+while time.time() < deadline and found != 4:
+    found = m.config_init()
+m.config_map()
+m.state_check(pysoem.SAFEOP_STATE, 2_000_000)
+
+def exchange(controlword, torque):
+    for i, s in enumerate(m.slaves):
+        t = torque if i == 0 else 0
+        s.output = controlword.to_bytes(2, "little") + t.to_bytes(2, "little", signed=True) + bytes([10, 0])
+    m.send_processdata()
+    wkc = m.receive_processdata(50_000)
+    s = m.slaves[0].input
+    return wkc, int.from_bytes(s[0:2], "little"), int.from_bytes(s[2:6], "little", signed=True)
+
+def to_op():
+    for s in m.slaves:
+        s.state = pysoem.OP_STATE | 0x10
+        s.write_state()
+    for _ in range(2000):
+        exchange(0, 0)
+        time.sleep(0.001)
+        if m.state_check(pysoem.OP_STATE, 1000) == pysoem.OP_STATE:
+            return True
+    return False
+
+def enable():
+    for cw in (0x80, 0x00, 0x06, 0x07, 0x0F):
+        exchange(cw, 0)
+        time.sleep(0.002)
+    return exchange(0x0F, 0)[1]
+
+out = {"op": to_op(), "enabled": enable()}
+start = exchange(0x0F, 100)[2]
+t_end = time.time() + 0.2
+while time.time() < t_end:
+    _, _, position = exchange(0x0F, 100)
+    time.sleep(0.001)
+out["moved"] = position - start
+# Silent for longer than the 100 ms watchdog: the stimulus.
+time.sleep(0.3)
+m.read_state()
+out["after_silence"] = [[s.state, s.al_status] for s in m.slaves]
+out["error_code"] = int.from_bytes(m.slaves[0].sdo_read(0x603F, 0), "little")
+out["statusword"] = exchange(0, 0)[1]
+out["recovered_op"] = to_op()
+out["recovered"] = enable()
+m.state = pysoem.INIT_STATE
+m.write_state()
+m.close()
+print(json.dumps(out))
+"#;
+
+#[test]
+fn in_realtime_the_simulated_drives_follow_wall_time_and_a_silent_maindevice_trips_their_watchdog()
+{
+    if !root_user() {
+        println!("not root: no network namespace of the test's own, nothing checked");
+        return;
+    }
+    let dir = TempFolder::new("soem-rt");
+    let site = pip_install(&dir.0, "pysoem");
+    let ns = Namespace::new("soemrt");
+    let domain = TestDomain::new("ecrt");
+    let mut sim = ns.command(env!("CARGO_BIN_EXE_sandcell"));
+    sim.args(["service", "sim", "--clock", "realtime", "--ethercat", &ns.drive_end])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .env("SANDCELL_LOG", "warn");
+    for (key, value) in domain.env() {
+        sim.env(key, value);
+    }
+    let mut sim = sim.spawn().expect("the simulator in the namespace");
+    let python = ns
+        .command("python3")
+        .args(["-c", REALTIME_SCRIPT, &ns.main_end])
+        .env("PYTHONPATH", &site)
+        .output()
+        .unwrap();
+    // SAFETY: plain syscall on the process this test started.
+    unsafe { libc::kill(sim.id() as libc::pid_t, libc::SIGTERM) };
+    let status = sim.wait().unwrap();
+    let stdout = String::from_utf8_lossy(&python.stdout);
+    assert!(python.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&python.stderr));
+    assert!(status.success(), "the simulator stopped on SIGTERM: {status}");
+    let out: serde_json::Value = serde_json::from_str(stdout.trim()).expect("SOEM's report");
+    let enabled = |key: &str| out[key].as_u64().map(|s| s & 0x6F);
+    assert_eq!(out["op"], true, "{out}");
+    assert_eq!(enabled("enabled"), Some(0x27), "operation enabled: {out}");
+    let moved = SimConfig::default().ethercat.drives[0]
+        .scale
+        .position(out["moved"].as_i64().unwrap() as i32);
+    assert!(moved > 1e-4, "x moved {moved} m under 40 N in 200 ms: {out}");
+    for drive in out["after_silence"].as_array().unwrap() {
+        assert_eq!(drive[0], 0x14, "SAFE-OP with the error flag: {out}");
+        assert_eq!(drive[1], 0x001B, "sync manager watchdog: {out}");
+    }
+    assert_eq!(out["error_code"], 0x8130, "the drive lost its outputs: {out}");
+    assert_eq!(out["statusword"].as_u64().map(|s| s & 0x4F), Some(0x08), "fault: {out}");
+    assert_eq!(out["recovered_op"], true, "{out}");
+    assert_eq!(enabled("recovered"), Some(0x27), "enabled again after the fault reset: {out}");
+    assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
+}
