@@ -1,8 +1,9 @@
 //! A resumed batch knows its part: the faces done before a stop are found again in the new scan
 //! by where they are on the part, not by their numbers (the modeler made to number the faces
 //! otherwise: exactly the undone faces are sanded, each once); another part put in the gripper
-//! after a stop pauses the cell with the reason, a plain `resume` scans it again, and
-//! `resume --as-new-part` sands it from the start. (A changed cell config: `tests/supervisor.rs`.)
+//! after a stop is left at the dock and the cell pauses with the reason, a plain `resume` takes
+//! the part on the dock and scans it again, and `resume --as-new-part` sands it from the start.
+//! (A changed cell config: `tests/supervisor.rs`.)
 
 mod common;
 
@@ -12,7 +13,7 @@ use std::time::Duration;
 
 use common::cell::{CellDir, cell_command, faces_done, wait_for};
 use common::{spawn, spawn_env};
-use sandcell_ipc::msg::JobState;
+use sandcell_ipc::msg::{IoInput, JobState};
 use sandcell_ipc::testing::TestDomain;
 use sandcell_supervisor::control;
 use sandcell_supervisor::journal::{FaceGeometry, FaceTolerance, Record, report};
@@ -124,10 +125,14 @@ fn another_part_in_the_gripper_pauses_the_resumed_batch_until_the_operator_takes
         Stdio::null(),
         &[("SANDCELL_SIM_PART", hex_box.to_str().unwrap())],
     );
+    // Paused with the part left at the dock: the gripper open, a part on the dock.
     let paused = |reason: &mut String| {
         control::cell_state(domain.domain(), Duration::from_secs(2)).is_ok_and(|s| {
             *reason = s.fault.as_str().to_owned();
-            s.state() == Some(JobState::Paused) && !reason.is_empty()
+            let at_dock = [IoInput::GripperOpen, IoInput::PartPresent]
+                .iter()
+                .all(|i| s.io_inputs & i.bit() != 0);
+            s.state() == Some(JobState::Paused) && !reason.is_empty() && at_dock
         })
     };
     let mut reason = String::new();

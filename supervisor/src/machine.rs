@@ -214,7 +214,7 @@ impl Job {
     }
 
     /// While paused: go on from `state` on resume instead of the step the pause came before
-    /// (a re-scan, once the part in the gripper was changed).
+    /// (the part taken again at the dock and scanned, once the wrong part was left there).
     pub fn resume_from(&mut self, state: State) {
         if self.state == State::Paused {
             self.resume = Some(state);

@@ -466,8 +466,9 @@ impl Event {
                 "stopping on request; the journal keeps the batch for a resume".to_owned()
             }
             Event::WrongPart { reason } => format!(
-                "paused: {reason}; put the part back and `sandcell cell resume` (it is scanned \
-                 again), or `sandcell cell resume --as-new-part` to sand this one as a new part"
+                "paused at the dock, the part left on it: {reason}; put the right part on the \
+                 dock and `sandcell cell resume` (it is taken and scanned again), or `sandcell \
+                 cell resume --as-new-part` to sand the part on the dock as a new part"
             ),
             Event::JournalBlocked { reason } => {
                 format!("the journal cannot be written, pausing at the next step: {reason}")

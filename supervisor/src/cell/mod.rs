@@ -545,13 +545,14 @@ impl Cell {
                 self.emit(report::Event::Stopping);
                 Ok(Some(state))
             }
-            // Paused where it is, the robot held: on `resume` the object is scanned again (the
-            // right part put back); `resume --as-new-part` sands this one from the start.
+            // Paused at the dock, the part left there and the robot held: on `resume` the part
+            // on the dock (the right one put back) is taken and scanned again; `resume
+            // --as-new-part` takes it and sands it from the start.
             Interrupt::WrongPart(reason) => {
                 self.hold_robot();
                 self.incident("supervisor", &reason);
                 self.apply(Event::Pause)?;
-                self.job.resume_from(State::Scanning);
+                self.job.resume_from(State::Homing);
                 self.emit(report::Event::WrongPart { reason: reason.clone() });
                 self.wrong_part = Some(reason);
                 self.publish_state(true);

@@ -108,11 +108,15 @@ impl Cell {
         let found = progress.done_in(object, &model);
         let (done, journalled) = (found.found, found.journalled);
         if done.len() < journalled {
-            return Err(Interrupt::WrongPart(format!(
+            let reason = format!(
                 "the part in the gripper is not the one being sanded: {} of {journalled} done \
                  faces found in its scan",
                 done.len()
-            )));
+            );
+            // Left at the dock, where the operator can take it out and put the right one in.
+            self.move_to_dock()?;
+            self.leave_part(object)?;
+            return Err(Interrupt::WrongPart(reason));
         }
         let order: Vec<u32> = reply.order[..reply.face_count as usize]
             .iter()
