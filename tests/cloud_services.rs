@@ -139,7 +139,8 @@ fn the_modeler_and_inspector_processes_turn_scans_into_a_model_and_verdicts() {
         let unknown = inspector_client
             .call(InspectorRequest { after_cloud_id: 555, ..ask(102) }, Duration::from_secs(30))
             .unwrap();
-        assert_eq!(unknown.status.code(), Some(ReplyCode::InvalidRequest));
+        // A cloud that did not come: missing (the supervisor scans and sands the face again).
+        assert_eq!(unknown.status.code(), Some(ReplyCode::Missing));
         assert!(unknown.status.message.as_str().contains("555"));
     }
     for process in [&mut modeler, &mut inspector] {

@@ -61,6 +61,9 @@ pub enum Event {
         /// It passed.
         passed: bool,
     },
+    /// The face could not be judged (its before-scan is lost): it is scanned and sanded again
+    /// in the same attempt.
+    Unjudged,
     /// Go on after an object is done.
     NextObject,
     /// Stop after the current step.
@@ -93,6 +96,7 @@ impl Event {
             Self::Planned { .. } => "planned",
             Self::SegmentDone => "segment_done",
             Self::Inspected { .. } => "inspected",
+            Self::Unjudged => "unjudged",
             Self::NextObject => "next_object",
             Self::Pause => "pause",
             Self::Resume => "resume",
@@ -369,6 +373,7 @@ impl Job {
                 }
                 FaceEnd::Passed | FaceEnd::Rework => State::ObjectDone,
             },
+            (State::Inspecting, Event::Unjudged) => State::Transition,
             (State::ObjectDone, Event::NextObject) if c.object + 1 < c.objects => State::Homing,
             (State::ObjectDone, Event::NextObject) => State::BatchDone,
             (State::Paused, Event::Resume) => self.resume.unwrap_or(State::Idle),
@@ -530,6 +535,23 @@ mod tests {
         assert_eq!(job.state(), ObjectDone);
         assert_eq!(job.apply(Event::NextObject), Ok(BatchDone));
         assert!(job.is_finished());
+    }
+
+    #[test]
+    fn a_face_that_cannot_be_judged_is_sanded_again_in_the_same_attempt() {
+        let mut job = Job::new(1, 3, 2);
+        let mut events = vec![Event::Start, Event::Homed];
+        events.extend(std::iter::repeat_n(Event::ViewCaptured, 3));
+        events.extend([Event::ModelBuilt, Event::Planned { faces: 1 }]);
+        events.extend(face(false));
+        run(&mut job, &events);
+        let attempt = job.cursor().attempt;
+        let mut again = face(true);
+        again[4] = Event::Unjudged;
+        assert_eq!(run(&mut job, &again).last(), Some(&State::Transition));
+        assert_eq!(job.cursor().attempt, attempt, "the attempt is not used up");
+        assert_eq!(job.cursor().face_position, 0);
+        assert_eq!(run(&mut job, &face(true)).last(), Some(&State::ObjectDone));
     }
 
     #[test]

@@ -268,6 +268,13 @@ pub enum Event {
     },
     /// SIGTERM or SIGINT: the job stops and keeps the journal for a resume.
     Stopping,
+    /// A face could not be judged (its before-scan is lost): it is scanned and sanded again.
+    Unjudged {
+        /// The face.
+        face: FaceRef,
+        /// The inspector's reason.
+        why: String,
+    },
     /// The part in the gripper is not the one the journal was sanding: the job pauses.
     WrongPart {
         /// Why, with what was found.
@@ -464,6 +471,9 @@ impl Event {
             }
             Event::Stopping => {
                 "stopping on request; the journal keeps the batch for a resume".to_owned()
+            }
+            Event::Unjudged { face, why } => {
+                format!("    {face} not judged ({why}): scanned and sanded again")
             }
             Event::WrongPart { reason } => format!(
                 "paused at the dock, the part left on it: {reason}; put the right part on the \

@@ -22,6 +22,9 @@ wire_enum! {
         Failed = 3 => "failed",
         /// The service is working on another request.
         Busy = 4 => "busy",
+        /// An input the request names (a cloud) is not here and cannot come any more;
+        /// nothing was changed.
+        Missing = 5 => "missing",
     }
 }
 

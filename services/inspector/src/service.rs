@@ -154,8 +154,10 @@ fn handle(
     let (before, after) =
         match (find(asked.before_cloud_id, "before"), find(asked.after_cloud_id, "after")) {
             (Ok(b), Ok(a)) => (b, a),
+            // Not arrived within CLOUD_WAIT: gone (a restarted inspector gets only the
+            // scanner's last two captures).
             (Err(message), _) | (_, Err(message)) => {
-                return refuse(ReplyCode::InvalidRequest, message);
+                return refuse(ReplyCode::Missing, message);
             }
         };
     let params = InspectParams {

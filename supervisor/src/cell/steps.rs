@@ -307,6 +307,18 @@ impl Cell {
             request,
             Duration::from_secs(60),
         )?;
+        if reply.status.code() == Some(ReplyCode::Missing) {
+            // A restarted inspector gets only the scanner's last two captures: after a rework
+            // attempt's after-scan the face's before-scan is not among them. The attempt
+            // cannot be judged; the face is scanned before and sanded again, the attempt not
+            // used up.
+            let why = reply.status.message.as_str().to_owned();
+            self.incident("inspector", &format!("face {face} not judged: {why}"));
+            self.emit(report::Event::Unjudged { face: self.face_ref(face), why });
+            self.work.before.remove(&face);
+            self.work.after.remove(&face);
+            return Ok(Event::Unjudged);
+        }
         self.check_ok("inspector", &reply.status)?;
         let result = reply.result;
         let passed = result.verdict() == Some(Verdict::Pass);
