@@ -63,9 +63,19 @@ enum Command {
     /// Scan folders: record a running cell's clouds.
     #[command(subcommand)]
     Scans(ScansCommand),
+    /// EtherCAT commissioning.
+    #[command(subcommand)]
+    Ethercat(EthercatCommand),
     /// IPC diagnostics: stream, receive and time samples through the cell's services.
     #[command(subcommand)]
     Probe(sandcell_probe::ProbeCommand),
+}
+
+#[derive(Debug, Subcommand)]
+enum EthercatCommand {
+    /// List the SubDevices of a segment: position, station address, alias, identity, name,
+    /// AL state and status code (the scan takes them to PRE-OP).
+    Scan(sandcell_ethercat::driver::scan::ScanArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -227,6 +237,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Scans(ScansCommand::Record(args)) => sandcell_scanfiles::record::run(args),
+        Command::Ethercat(EthercatCommand::Scan(args)) => {
+            sandcell_ethercat::driver::scan::run(args)
+        }
         Command::Probe(command) => sandcell_probe::run(command),
     }
 }

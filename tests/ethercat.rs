@@ -33,6 +33,10 @@ use sandcell_sim::drives::DriveCoupling;
 use sandcell_sim::object::Object;
 use sandcell_sim::world::World;
 
+/// One test at a time: each runs a segment and a MainDevice flat out (and the realtime one a
+/// simulator at real-time priority).
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 const VENDOR: u32 = 0x0000_0AB5;
 const PRODUCT: u32 = 0x5343_0402;
 
@@ -102,6 +106,7 @@ print(json.dumps(out))
 
 #[test]
 fn soem_finds_four_emulated_drives_maps_them_reaches_op_and_moves_a_joint() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     if !root_user() {
         println!("not root: no network namespace of the test's own, nothing checked");
         return;
@@ -240,6 +245,7 @@ print(json.dumps({"found": found, "iomap": iomap, "safeop": safeop, "op": op, "e
 
 #[test]
 fn soem_drives_the_simulated_robot_and_every_position_is_the_one_the_simulator_predicts() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     if !root_user() {
         println!("not root: no network namespace of the test's own, nothing checked");
         return;
@@ -344,10 +350,13 @@ def exchange(controlword, torque):
     return wkc, int.from_bytes(s[0:2], "little"), int.from_bytes(s[2:6], "little", signed=True)
 
 def to_op():
-    for s in m.slaves:
-        s.state = pysoem.OP_STATE | 0x10
-        s.write_state()
-    for _ in range(2000):
+    # OP asked for with the error acknowledged, again while the drives are not there (a
+    # watchdog that ran out again, the exchanges held off by a loaded machine, sets it again).
+    for k in range(2000):
+        if k % 50 == 0:
+            for s in m.slaves:
+                s.state = pysoem.OP_STATE | 0x10
+                s.write_state()
         exchange(0, 0)
         time.sleep(0.001)
         if m.state_check(pysoem.OP_STATE, 1000) == pysoem.OP_STATE:
@@ -384,6 +393,7 @@ print(json.dumps(out))
 #[test]
 fn in_realtime_the_simulated_drives_follow_wall_time_and_a_silent_maindevice_trips_their_watchdog()
 {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     if !root_user() {
         println!("not root: no network namespace of the test's own, nothing checked");
         return;
@@ -431,4 +441,133 @@ fn in_realtime_the_simulated_drives_follow_wall_time_and_a_silent_maindevice_tri
     assert_eq!(out["recovered_op"], true, "{out}");
     assert_eq!(enabled("recovered"), Some(0x27), "enabled again after the fault reset: {out}");
     assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
+}
+
+/// The emulated cell drives in a thread of the test, in namespace `ns`, until `stop`; a plant
+/// that moves each joint 1 µm per exchange and per newton. `faulted` drives start faulted.
+fn cell_drives(
+    ns: &str,
+    end: &str,
+    stop: Arc<AtomicBool>,
+    faulted: &[usize],
+) -> std::thread::JoinHandle<()> {
+    let (ns, end, faulted) = (ns.to_owned(), end.to_owned(), faulted.to_vec());
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let thread = std::thread::spawn(move || {
+        enter(&ns);
+        let link = RawLink::open(&end).expect("the drives' end of the veth pair");
+        let config = sandcell_ethercat::emulator::SegmentConfig::default();
+        let mut segment = Segment::new(config.drives, true);
+        for &axis in &faulted {
+            segment.drives_mut()[axis]
+                .raise_fault(sandcell_ethercat::cia402::error_code::OVER_CURRENT);
+        }
+        ready_tx.send(()).unwrap();
+        let start = Instant::now();
+        let now = move || start.elapsed().as_nanos() as u64;
+        let (mut buffer, mut dropped) = (vec![0u8; 2048], 0u64);
+        let mut positions = [0.0f64; 4];
+        while !stop.load(Ordering::Relaxed) {
+            segment
+                .answer(
+                    &link,
+                    &mut buffer,
+                    Duration::from_millis(10),
+                    &now,
+                    &mut dropped,
+                    &mut |drives| {
+                        for (drive, q) in drives.iter_mut().zip(&mut positions) {
+                            let effort = drive.effort().unwrap_or(0.0);
+                            *q += effort * 1e-6;
+                            drive.set_feedback(*q, 0.0, effort);
+                        }
+                    },
+                )
+                .expect("the drives' link");
+            segment.poll(now());
+        }
+    });
+    ready_rx.recv_timeout(Duration::from_secs(10)).expect("the drives' link opened");
+    thread
+}
+
+#[test]
+fn the_driver_starts_the_segment_and_walks_a_faulted_drive_to_operation_enabled() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    use sandcell_ethercat::driver::EthercatConfig;
+    use sandcell_ethercat::driver::axis::{Intent, Outputs, controlword};
+    use sandcell_ethercat::driver::bus::{self, Bus, StartError};
+    if !root_user() {
+        println!("not root: no network namespace of the test's own, nothing checked");
+        return;
+    }
+    let ns = Namespace::new("ecdrv");
+    let stop = Arc::new(AtomicBool::new(false));
+    let drives = cell_drives(&ns.name, &ns.drive_end, stop.clone(), &[1]);
+    // The driver's side: this thread joins the namespace.
+    enter(&ns.name);
+    let config = EthercatConfig { interface: ns.main_end.clone(), ..EthercatConfig::default() };
+
+    let found = bus::scan(&config).expect("a scan");
+    assert_eq!(found.len(), 4, "{found:?}");
+    assert!(
+        found.iter().all(|f| f.identity.product == config.axes[0].identity.product
+            && f.name == "sandcell servo drive"),
+        "{found:?}"
+    );
+    let table = sandcell_ethercat::driver::scan::table(&found);
+    assert!(table.lines().count() == 5 && table.contains("sandcell servo drive"), "{table}");
+
+    let mut wrong = config.clone();
+    wrong.axes[2].identity.product = 0x1234;
+    let error = Bus::start(&wrong).unwrap_err();
+    assert!(matches!(error, StartError::Identity { axis: 2, position: 2, .. }), "{error}");
+    let text = error.to_string();
+    assert!(text.contains("product 0x00001234") && text.contains("product 0x53430402"), "{text}");
+    let mut missing = config.clone();
+    missing.axes[3].position = Some(7);
+    let error = Bus::start(&missing).unwrap_err();
+    assert!(matches!(error, StartError::Missing { axis: 3, found: 4, .. }), "{error}");
+    let error = Bus::start(&EthercatConfig { interface: "sc-none-such0".into(), ..config.clone() })
+        .unwrap_err();
+    assert!(matches!(error, StartError::NoInterface(_)), "{error}");
+
+    let mut bus = Bus::start(&config).expect("the segment in OP");
+    let mut outputs = vec![Outputs::default(); 4];
+    let mut walk = Vec::new();
+    for _ in 0..20 {
+        let exchanged = bus.exchange(&outputs).expect("an exchange");
+        assert_eq!(exchanged.wkc, bus.expected_wkc, "all four drives read and written");
+        assert!(exchanged.in_op.iter().all(|op| *op));
+        walk.push(exchanged.inputs[1].state());
+        for (out, inputs) in outputs.iter_mut().zip(&exchanged.inputs) {
+            out.controlword = controlword(inputs.state(), Intent::Drive, true, out.controlword);
+        }
+    }
+    use sandcell_ethercat::cia402::DriveState::*;
+    let mut seen: Vec<_> = walk.iter().flatten().copied().collect();
+    seen.dedup();
+    let from_fault = [
+        FaultReactionActive,
+        Fault,
+        SwitchOnDisabled,
+        ReadyToSwitchOn,
+        SwitchedOn,
+        OperationEnabled,
+    ];
+    assert!(
+        seen.ends_with(&from_fault) && seen.len() <= from_fault.len() + 1,
+        "axis 2 from its fault to operation enabled, one transition per cycle: {seen:?}"
+    );
+    // A torque step on x: 10 ‰ of 400 N, 4 µm per exchange in the test's plant.
+    outputs[0].target_torque = 10;
+    let before = bus.exchange(&outputs).unwrap().inputs[0].position;
+    let after = bus.exchange(&outputs).unwrap().inputs[0].position;
+    let scale = config.axes[0].scale;
+    assert!(
+        (scale.position(after - before) - 4e-6).abs() < 2.0 / scale.counts_per_unit,
+        "{before} → {after}"
+    );
+    stop.store(true, Ordering::Relaxed);
+    drives.join().unwrap();
 }

@@ -79,19 +79,25 @@ impl RawLink {
         &self.interface
     }
 
-    /// Sends one frame (from its Ethernet header on).
+    /// Sends one frame (from its Ethernet header on). On a link that is down the frame is
+    /// lost, as on a cut cable: not an error.
     pub fn send(&self, frame: &[u8]) -> io::Result<()> {
         // SAFETY: the buffer is valid for its length.
         let sent =
             unsafe { libc::send(self.fd.as_raw_fd(), frame.as_ptr().cast(), frame.len(), 0) };
         if sent < 0 {
-            return Err(io::Error::last_os_error());
+            let error = io::Error::last_os_error();
+            if link_down(&error) {
+                return Ok(());
+            }
+            return Err(error);
         }
         Ok(())
     }
 
     /// Receives one frame that came in on the interface (not one this host sent), waiting at
-    /// most `timeout`: its length in `buffer`, or `None` when none came.
+    /// most `timeout`: its length in `buffer`, or `None` when none came (a link that is down
+    /// brings none).
     pub fn receive(&self, buffer: &mut [u8], timeout: Duration) -> io::Result<Option<usize>> {
         let deadline = std::time::Instant::now() + timeout;
         loop {
@@ -111,6 +117,17 @@ impl RawLink {
             if ready == 0 {
                 return Ok(None);
             }
+            if poll.revents & libc::POLLERR != 0 {
+                // The pending error of a link that went down: taken, and the wait goes on.
+                match self.take_error() {
+                    Some(error) if link_down(&error) => {
+                        std::thread::sleep(left.min(Duration::from_millis(1)));
+                        continue;
+                    }
+                    Some(error) => return Err(error),
+                    None => {}
+                }
+            }
             // SAFETY: zeroed sockaddr_ll is valid; recvfrom fills at most its size.
             let mut from: libc::sockaddr_ll = unsafe { std::mem::zeroed() };
             let mut from_len = std::mem::size_of::<libc::sockaddr_ll>() as u32;
@@ -127,7 +144,9 @@ impl RawLink {
             };
             if n < 0 {
                 let error = io::Error::last_os_error();
-                if matches!(error.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::Interrupted) {
+                if matches!(error.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::Interrupted)
+                    || link_down(&error)
+                {
                     continue;
                 }
                 return Err(error);
@@ -139,6 +158,28 @@ impl RawLink {
             return Ok(Some(n as usize));
         }
     }
+
+    /// The socket's pending error (SO_ERROR), if any.
+    fn take_error(&self) -> Option<io::Error> {
+        let mut code: libc::c_int = 0;
+        let mut len = std::mem::size_of::<libc::c_int>() as libc::socklen_t;
+        // SAFETY: an int and its size.
+        let got = unsafe {
+            libc::getsockopt(
+                self.fd.as_raw_fd(),
+                libc::SOL_SOCKET,
+                libc::SO_ERROR,
+                (&raw mut code).cast(),
+                &raw mut len,
+            )
+        };
+        (got == 0 && code != 0).then(|| io::Error::from_raw_os_error(code))
+    }
+}
+
+/// Whether an error says the interface is down (its cable cut, its link set down).
+fn link_down(error: &io::Error) -> bool {
+    matches!(error.raw_os_error(), Some(libc::ENETDOWN | libc::ENXIO | libc::ENODEV))
 }
 
 #[cfg(test)]

@@ -1,0 +1,405 @@
+//! The EtherCAT segment through ethercrab: start-up (scan, identities checked against the
+//! config, the PDO mapping and cyclic synchronous torque configured over CoE in PRE-OP, the
+//! sync manager watchdog set, OP) and the process-data exchange.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use ethercrab::error::{Error as CrabError, MailboxError};
+use ethercrab::std::{ethercat_now, tx_rx_task};
+use ethercrab::{
+    MainDevice, MainDeviceConfig, PduStorage, SubDeviceGroup, Timeouts, subdevice_group,
+};
+use thiserror::Error;
+
+use super::axis::{INPUT_BYTES, Inputs, OUTPUT_BYTES, Outputs, RX_MAPPING, TX_MAPPING};
+use super::config::EthercatConfig;
+use crate::cia402::{MODE_CST, index as obj};
+use crate::emulator::sii::Identity;
+
+/// SubDevices a segment may have.
+const MAX_SUBDEVICES: usize = 16;
+/// Process data of the whole group, bytes.
+const PDI_LEN: usize = 256;
+/// Frames in flight and their size.
+const MAX_FRAMES: usize = 16;
+const MAX_PDU_DATA: usize = PduStorage::element_size(1100);
+
+/// The ESC register of the sync manager watchdog time (units of the watchdog divider: 100 µs
+/// by default).
+const SM_WATCHDOG_REGISTER: u16 = 0x0420;
+
+/// Why the segment did not start.
+#[derive(Debug, Error)]
+pub enum StartError {
+    /// No such interface.
+    #[error("network interface {0:?} not found: name the EtherCAT port (`ip link`)")]
+    NoInterface(String),
+    /// The raw socket could not be opened.
+    #[error(
+        "raw socket on {interface:?}: {source} (EtherCAT needs CAP_NET_RAW: run as root or grant it)"
+    )]
+    Socket {
+        /// The interface.
+        interface: String,
+        /// The system's error.
+        source: std::io::Error,
+    },
+    /// The scan failed (no SubDevice answered, or the segment is broken).
+    #[error(
+        "scanning the EtherCAT segment on {interface:?}: {error} (is the segment connected and powered?)"
+    )]
+    Scan {
+        /// The interface.
+        interface: String,
+        /// ethercrab's error.
+        error: String,
+    },
+    /// An axis's SubDevice is not on the segment.
+    #[error(
+        "axes[{axis}]: no SubDevice {wanted} on the segment ({found} found): check the cabling and the config's position or alias"
+    )]
+    Missing {
+        /// The axis.
+        axis: usize,
+        /// What the config names ("at position 3", "with alias 7").
+        wanted: String,
+        /// SubDevices found.
+        found: usize,
+    },
+    /// An axis's SubDevice is another device.
+    #[error(
+        "axes[{axis}]: the SubDevice at position {position} ({name}) is {found}, the config wants {wanted}: another drive on that port, or the config is wrong"
+    )]
+    Identity {
+        /// The axis.
+        axis: usize,
+        /// Its position.
+        position: usize,
+        /// Its name.
+        name: String,
+        /// Its identity.
+        found: String,
+        /// The config's.
+        wanted: String,
+    },
+    /// Configuring a drive over CoE failed.
+    #[error("axes[{axis}]: writing {index:#06x}:{sub:02} over CoE: {error}")]
+    Sdo {
+        /// The axis.
+        axis: usize,
+        /// The object.
+        index: u16,
+        /// Its sub-index.
+        sub: u8,
+        /// What went wrong.
+        error: String,
+    },
+    /// A state change failed.
+    #[error("bringing the segment to {state}: {error}")]
+    State {
+        /// The state.
+        state: &'static str,
+        /// What went wrong.
+        error: String,
+    },
+}
+
+/// What a scan finds of one SubDevice.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Found {
+    /// Its position on the line.
+    pub position: usize,
+    /// Its configured station address.
+    pub address: u16,
+    /// Its station alias.
+    pub alias: u16,
+    /// Its identity.
+    pub identity: Identity,
+    /// Its name (SII).
+    pub name: String,
+    /// Its AL state and status code.
+    pub state: String,
+    pub al_status: u16,
+}
+
+fn identity_text(identity: &Identity, serial: bool) -> String {
+    let mut text = format!(
+        "vendor {:#010x} product {:#010x} revision {:#010x}",
+        identity.vendor, identity.product, identity.revision
+    );
+    if serial {
+        text.push_str(&format!(" serial {}", identity.serial));
+    }
+    text
+}
+
+/// The ethercrab MainDevice and its TX/RX thread.
+struct Main {
+    maindevice: Arc<MainDevice<'static>>,
+}
+
+impl Main {
+    fn open(config: &EthercatConfig) -> Result<Self, StartError> {
+        let interface = config.interface.clone();
+        let name = std::ffi::CString::new(interface.clone())
+            .map_err(|_| StartError::NoInterface(interface.clone()))?;
+        // SAFETY: a NUL-terminated name.
+        if unsafe { libc::if_nametoindex(name.as_ptr()) } == 0 {
+            return Err(StartError::NoInterface(interface));
+        }
+        // One storage per segment, for the process's life (ethercrab's PDU loop borrows it).
+        let storage: &'static PduStorage<MAX_FRAMES, MAX_PDU_DATA> =
+            Box::leak(Box::new(PduStorage::new()));
+        let (tx, rx, pdu_loop) = storage.try_split().map_err(|()| StartError::State {
+            state: "INIT",
+            error: "the PDU storage was split twice".to_owned(),
+        })?;
+        let timeouts = Timeouts {
+            wait_loop_delay: Duration::from_millis(1),
+            mailbox_response: Duration::from_millis(1000),
+            // A frame not back within this is lost (a cut cable, a segment that stopped); the
+            // cycle's own lateness is counted by the driver, not here. No retries: in lockstep
+            // a frame sent twice would step the plant twice.
+            pdu: Duration::from_millis(100),
+            ..Timeouts::default()
+        };
+        let dc_iterations = if config.distributed_clocks { 1000 } else { 0 };
+        let main_config = MainDeviceConfig {
+            dc_static_sync_iterations: dc_iterations,
+            ..MainDeviceConfig::default()
+        };
+        let maindevice = Arc::new(MainDevice::new(pdu_loop, timeouts, main_config));
+        let task = tx_rx_task(&config.interface, tx, rx)
+            .map_err(|source| StartError::Socket { interface: config.interface.clone(), source })?;
+        std::thread::Builder::new()
+            .name("ethercat-txrx".into())
+            .spawn(move || {
+                if let Err(error) = futures_lite::future::block_on(task) {
+                    tracing::error!(?error, "the EtherCAT TX/RX task ended");
+                }
+            })
+            .map_err(|source| StartError::Socket { interface: config.interface.clone(), source })?;
+        Ok(Self { maindevice })
+    }
+}
+
+type PreOpGroup =
+    SubDeviceGroup<MAX_SUBDEVICES, PDI_LEN, ethercrab::DefaultLock, subdevice_group::PreOp>;
+type OpGroup = SubDeviceGroup<MAX_SUBDEVICES, PDI_LEN, ethercrab::DefaultLock, subdevice_group::Op>;
+
+fn scan_group(main: &Main, interface: &str) -> Result<PreOpGroup, StartError> {
+    futures_lite::future::block_on(
+        main.maindevice.init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercat_now),
+    )
+    .map_err(|e| StartError::Scan { interface: interface.to_owned(), error: describe(&e) })
+}
+
+/// Runs one of ethercrab's futures to its end on this thread.
+fn block<F: std::future::Future>(future: F) -> F::Output {
+    futures_lite::future::block_on(future)
+}
+
+/// What ethercrab's error says, with an SDO abort's code named.
+fn describe(error: &CrabError) -> String {
+    match error {
+        CrabError::Mailbox(MailboxError::Aborted { code, .. }) => format!("SDO abort: {code}"),
+        other => format!("{other}"),
+    }
+}
+
+/// Lists the SubDevices of the segment on `config.interface` (`sandcell ethercat scan`); the
+/// scan takes them to PRE-OP.
+pub fn scan(config: &EthercatConfig) -> Result<Vec<Found>, StartError> {
+    let main = Main::open(config)?;
+    let group = scan_group(&main, &config.interface)?;
+    let md = &main.maindevice;
+    let mut found = Vec::new();
+    for (position, sub) in group.iter(md).enumerate() {
+        let id = sub.identity();
+        let (state, code) = futures_lite::future::block_on(sub.status())
+            .map(|(s, c)| (format!("{s}"), u16::from(c)))
+            .unwrap_or_else(|e| (format!("unknown ({e})"), 0));
+        found.push(Found {
+            position,
+            address: sub.configured_address(),
+            alias: sub.alias_address(),
+            identity: Identity {
+                vendor: id.vendor_id,
+                product: id.product_id,
+                revision: id.revision,
+                serial: id.serial,
+            },
+            name: sub.name().to_owned(),
+            state,
+            al_status: code,
+        });
+    }
+    Ok(found)
+}
+
+/// The segment in OP, the axes' drives in joint order.
+pub struct Bus {
+    main: Main,
+    group: OpGroup,
+    /// Per axis, its SubDevice's index in the group.
+    order: Vec<usize>,
+    /// The working counter an exchange must come back with.
+    pub expected_wkc: u16,
+}
+
+impl std::fmt::Debug for Bus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Bus")
+            .field("order", &self.order)
+            .field("expected_wkc", &self.expected_wkc)
+            .finish()
+    }
+}
+
+/// One exchange's result.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Exchanged {
+    /// The working counter.
+    pub wkc: u16,
+    /// Per axis, its inputs.
+    pub inputs: Vec<Inputs>,
+    /// Per axis, whether its SubDevice reported OP.
+    pub in_op: Vec<bool>,
+}
+
+impl Bus {
+    /// Starts the segment: scans it, checks every axis's SubDevice, configures the drives in
+    /// PRE-OP and brings the segment to OP.
+    pub fn start(config: &EthercatConfig) -> Result<Self, StartError> {
+        let main = Main::open(config)?;
+        let group = scan_group(&main, &config.interface)?;
+        let md = &main.maindevice;
+        let devices: Vec<_> = group.iter(md).collect();
+        let mut order = Vec::with_capacity(config.axes.len());
+        for (axis, wanted) in config.axes.iter().enumerate() {
+            let at = match (wanted.position, wanted.alias) {
+                (Some(position), _) => {
+                    devices.get(usize::from(position)).map(|_| usize::from(position))
+                }
+                (None, Some(alias)) => devices.iter().position(|d| d.alias_address() == alias),
+                (None, None) => None,
+            };
+            let Some(at) = at else {
+                let wanted = match (wanted.position, wanted.alias) {
+                    (Some(p), _) => format!("at position {p}"),
+                    (None, Some(a)) => format!("with alias {a}"),
+                    (None, None) => "named".to_owned(),
+                };
+                return Err(StartError::Missing { axis, wanted, found: devices.len() });
+            };
+            let id = devices[at].identity();
+            let found = Identity {
+                vendor: id.vendor_id,
+                product: id.product_id,
+                revision: id.revision,
+                serial: id.serial,
+            };
+            let want = wanted.identity;
+            if (found.vendor, found.product, found.revision)
+                != (want.vendor, want.product, want.revision)
+            {
+                return Err(StartError::Identity {
+                    axis,
+                    position: at,
+                    name: devices[at].name().to_owned(),
+                    found: identity_text(&found, true),
+                    wanted: identity_text(&want, false),
+                });
+            }
+            order.push(at);
+        }
+        for (axis, (&at, wanted)) in order.iter().zip(&config.axes).enumerate() {
+            let device = &devices[at];
+            let write = |index: u16, sub: u8, result: Result<(), CrabError>| {
+                result.map_err(|e| StartError::Sdo { axis, index, sub, error: describe(&e) })
+            };
+            for (assign, pdo, mapping) in [
+                (obj::SM2_ASSIGN, obj::RXPDO_MAPPING, &RX_MAPPING[..]),
+                (obj::SM3_ASSIGN, obj::TXPDO_MAPPING, &TX_MAPPING[..]),
+            ] {
+                write(assign, 0, block(device.sdo_write(assign, 0, 0u8)))?;
+                write(pdo, 0, block(device.sdo_write(pdo, 0, 0u8)))?;
+                for (k, mapped) in mapping.iter().enumerate() {
+                    let sub = k as u8 + 1;
+                    write(pdo, sub, block(device.sdo_write(pdo, sub, mapped.word())))?;
+                }
+                write(pdo, 0, block(device.sdo_write(pdo, 0, mapping.len() as u8)))?;
+                write(assign, 1, block(device.sdo_write(assign, 1, pdo)))?;
+                write(assign, 0, block(device.sdo_write(assign, 0, 1u8)))?;
+            }
+            write(
+                obj::MODES_OF_OPERATION,
+                0,
+                block(device.sdo_write(obj::MODES_OF_OPERATION, 0, MODE_CST)),
+            )?;
+            write(
+                obj::MAX_TORQUE,
+                0,
+                block(device.sdo_write(obj::MAX_TORQUE, 0, wanted.max_torque_per_mille)),
+            )?;
+            let units = (config.sm_watchdog_ms * 10).min(u64::from(u16::MAX)) as u16;
+            block(device.register_write(SM_WATCHDOG_REGISTER, units)).map_err(|e| {
+                StartError::Sdo { axis, index: SM_WATCHDOG_REGISTER, sub: 0, error: describe(&e) }
+            })?;
+        }
+        drop(devices);
+        let group = futures_lite::future::block_on(group.into_op(md))
+            .map_err(|e| StartError::State { state: "OP", error: describe(&e) })?;
+        let subdevices = group.len() as u16;
+        let bus = Self { main, group, order, expected_wkc: 3 * subdevices };
+        // Every SubDevice's outputs: its controlword 0 (disable voltage), until the cycle runs.
+        for at in 0..bus.group.len() {
+            if let Ok(device) = bus.group.subdevice(&bus.main.maindevice, at) {
+                device.outputs_raw_mut().iter_mut().for_each(|b| *b = 0);
+            }
+        }
+        Ok(bus)
+    }
+
+    /// One process-data exchange: `outputs` per axis out, every axis's inputs back. An error
+    /// when the frame did not come back (a cut cable, a hung segment).
+    pub fn exchange(&mut self, outputs: &[Outputs]) -> Result<Exchanged, String> {
+        let md = &self.main.maindevice;
+        for (&at, out) in self.order.iter().zip(outputs) {
+            let device = self.group.subdevice(md, at).map_err(|e| describe(&e))?;
+            let mut raw = device.outputs_raw_mut();
+            if raw.len() >= OUTPUT_BYTES {
+                out.pack(&mut raw[..OUTPUT_BYTES]);
+            }
+        }
+        let response =
+            futures_lite::future::block_on(self.group.tx_rx(md)).map_err(|e| describe(&e))?;
+        let mut inputs = Vec::with_capacity(self.order.len());
+        let mut in_op = Vec::with_capacity(self.order.len());
+        for &at in &self.order {
+            let device = self.group.subdevice(md, at).map_err(|e| describe(&e))?;
+            let raw = device.inputs_raw();
+            inputs.push(Inputs::unpack(&raw[..raw.len().min(INPUT_BYTES)]).unwrap_or_default());
+            in_op.push(
+                response
+                    .subdevice_states
+                    .get(at)
+                    .is_some_and(|s| *s == ethercrab::SubDeviceState::Op),
+            );
+        }
+        Ok(Exchanged { wkc: response.working_counter, inputs, in_op })
+    }
+
+    /// Asks the SubDevice of `axis` back into OP, acknowledging its error (after a sync
+    /// manager watchdog, say).
+    pub fn request_op(&mut self, axis: usize) -> Result<(), String> {
+        let md = &self.main.maindevice;
+        let at = *self.order.get(axis).ok_or("no such axis")?;
+        let device = self.group.subdevice(md, at).map_err(|e| describe(&e))?;
+        // AL control: OP with the error acknowledged.
+        futures_lite::future::block_on(device.register_write(0x0120u16, 0x0018u16))
+            .map(|_| ())
+            .map_err(|e| describe(&e))
+    }
+}
