@@ -7,9 +7,14 @@
 //!   drives with their identity, reads their SII and their PDO mapping over CoE, finds
 //!   distributed clocks, maps the process data, brings them to OP, walks a drive's CiA 402
 //!   state machine to operation enabled and sees its joint move under a commanded torque.
-//! - The simulator serving its robot as EtherCAT drives (`sandcell service sim --ethercat`,
-//!   lockstep): the same start-up, and a torque step on x whose every sample is the position
-//!   the simulator's own world predicts for the same commands.
+//! - The simulator serving its robot as EtherCAT drives (`sandcell service sim --ethercat`):
+//!   in lockstep the same start-up, and a torque step on x whose every sample is the position
+//!   the simulator's own world predicts for the same commands; in realtime the joint moving
+//!   in wall time, and a MainDevice that falls silent tripping the drives' watchdog (SAFE-OP
+//!   with 0x001B, the drive faulted with 0x8130) and recovering them.
+//! - The cell's driver (`sandcell_ethercat::driver`) against the emulated drives: the scan,
+//!   a wrong identity, a missing SubDevice and a missing interface refused with what is wrong,
+//!   a faulted drive walked to operation enabled, a torque step.
 //!
 //! Needs root (namespaces, raw sockets), as CI has; elsewhere it says so and passes.
 
@@ -250,33 +255,7 @@ fn soem_drives_the_simulated_robot_and_every_position_is_the_one_the_simulator_p
         println!("not root: no network namespace of the test's own, nothing checked");
         return;
     }
-    let dir = TempFolder::new("soem-sim");
-    let site = pip_install(&dir.0, "pysoem");
-    let ns = Namespace::new("soemsim");
-    let domain = TestDomain::new("ecsim");
-    let mut sim = ns.command(env!("CARGO_BIN_EXE_sandcell"));
-    sim.args(["service", "sim", "--clock", "lockstep", "--ethercat", &ns.drive_end])
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .env("SANDCELL_LOG", "warn");
-    for (key, value) in domain.env() {
-        sim.env(key, value);
-    }
-    let mut sim = sim.spawn().expect("the simulator in the namespace");
-    let python = ns
-        .command("python3")
-        .args(["-c", SIM_SCRIPT, &ns.main_end])
-        .env("PYTHONPATH", &site)
-        .output()
-        .unwrap();
-    // SAFETY: plain syscall on the process this test started.
-    unsafe { libc::kill(sim.id() as libc::pid_t, libc::SIGTERM) };
-    let status = sim.wait().unwrap();
-    let stdout = String::from_utf8_lossy(&python.stdout);
-    assert!(python.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&python.stderr));
-    assert!(status.success(), "the simulator stopped on SIGTERM: {status}");
-    let out: serde_json::Value = serde_json::from_str(stdout.trim()).expect("SOEM's report");
+    let (out, domain) = soem_against_the_simulator("lockstep", SIM_SCRIPT);
     assert_eq!(out["found"], 4, "{out}");
     assert_eq!(out["iomap"], 4 * (6 + 14), "{out}");
     assert_eq!((out["safeop"].as_u64(), out["op"].as_u64()), (Some(4), Some(8)), "{out}");
@@ -321,7 +300,6 @@ fn soem_drives_the_simulated_robot_and_every_position_is_the_one_the_simulator_p
     }
     // 100 ‰ on x: 40 N for 200 ms moves the carriage by millimetres.
     assert!(scale.position(moved) > 1e-3, "x moved {} m", scale.position(moved));
-    drop(sim);
     assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
 }
 
@@ -398,33 +376,7 @@ fn in_realtime_the_simulated_drives_follow_wall_time_and_a_silent_maindevice_tri
         println!("not root: no network namespace of the test's own, nothing checked");
         return;
     }
-    let dir = TempFolder::new("soem-rt");
-    let site = pip_install(&dir.0, "pysoem");
-    let ns = Namespace::new("soemrt");
-    let domain = TestDomain::new("ecrt");
-    let mut sim = ns.command(env!("CARGO_BIN_EXE_sandcell"));
-    sim.args(["service", "sim", "--clock", "realtime", "--ethercat", &ns.drive_end])
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .env("SANDCELL_LOG", "warn");
-    for (key, value) in domain.env() {
-        sim.env(key, value);
-    }
-    let mut sim = sim.spawn().expect("the simulator in the namespace");
-    let python = ns
-        .command("python3")
-        .args(["-c", REALTIME_SCRIPT, &ns.main_end])
-        .env("PYTHONPATH", &site)
-        .output()
-        .unwrap();
-    // SAFETY: plain syscall on the process this test started.
-    unsafe { libc::kill(sim.id() as libc::pid_t, libc::SIGTERM) };
-    let status = sim.wait().unwrap();
-    let stdout = String::from_utf8_lossy(&python.stdout);
-    assert!(python.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&python.stderr));
-    assert!(status.success(), "the simulator stopped on SIGTERM: {status}");
-    let out: serde_json::Value = serde_json::from_str(stdout.trim()).expect("SOEM's report");
+    let (out, domain) = soem_against_the_simulator("realtime", REALTIME_SCRIPT);
     let enabled = |key: &str| out[key].as_u64().map(|s| s & 0x6F);
     assert_eq!(out["op"], true, "{out}");
     assert_eq!(enabled("enabled"), Some(0x27), "operation enabled: {out}");
@@ -441,6 +393,40 @@ fn in_realtime_the_simulated_drives_follow_wall_time_and_a_silent_maindevice_tri
     assert_eq!(out["recovered_op"], true, "{out}");
     assert_eq!(enabled("recovered"), Some(0x27), "enabled again after the fault reset: {out}");
     assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
+}
+
+/// Runs `sandcell service sim --clock CLOCK --ethercat` and SOEM's `script` against it in a
+/// network namespace of the test's own; SOEM's report, and the simulator's domain (the
+/// simulator stopped by SIGTERM and gone).
+fn soem_against_the_simulator(clock: &str, script: &str) -> (serde_json::Value, TestDomain) {
+    let dir = TempFolder::new(&format!("soem-{clock}"));
+    let site = pip_install(&dir.0, "pysoem");
+    let ns = Namespace::new(&format!("ec{clock}"));
+    let domain = TestDomain::new(&format!("ec{}", &clock[..4]));
+    let mut sim = ns.command(env!("CARGO_BIN_EXE_sandcell"));
+    sim.args(["service", "sim", "--clock", clock, "--ethercat", &ns.drive_end])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .env("SANDCELL_LOG", "warn");
+    for (key, value) in domain.env() {
+        sim.env(key, value);
+    }
+    let mut sim = sim.spawn().expect("the simulator in the namespace");
+    let python = ns
+        .command("python3")
+        .args(["-c", script, &ns.main_end])
+        .env("PYTHONPATH", &site)
+        .output()
+        .unwrap();
+    // SAFETY: plain syscall on the process this test started.
+    unsafe { libc::kill(sim.id() as libc::pid_t, libc::SIGTERM) };
+    let status = sim.wait().unwrap();
+    let stdout = String::from_utf8_lossy(&python.stdout);
+    assert!(python.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&python.stderr));
+    assert!(status.success(), "the simulator stopped on SIGTERM: {status}");
+    let out = serde_json::from_str(stdout.trim()).expect("SOEM's report");
+    (out, domain)
 }
 
 /// The emulated cell drives in a thread of the test, in namespace `ns`, until `stop`; a plant
