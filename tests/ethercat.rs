@@ -121,47 +121,7 @@ fn soem_finds_four_emulated_drives_maps_them_reaches_op_and_moves_a_joint() {
 
     let ns = Namespace::new("soem");
     let stop = Arc::new(AtomicBool::new(false));
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-    let drives = {
-        let (stop, ns_name, drive_end) = (stop.clone(), ns.name.clone(), ns.drive_end.clone());
-        std::thread::spawn(move || {
-            enter(&ns_name);
-            let link = RawLink::open(&drive_end).expect("the drives' end of the veth pair");
-            ready_tx.send(()).unwrap();
-            let mut segment = Segment::new(specs(), true);
-            let start = Instant::now();
-            let now = move || start.elapsed().as_nanos() as u64;
-            let mut buffer = vec![0u8; 2048];
-            let (mut frames, mut exchanges, mut dropped) = (0u64, 0u64, 0u64);
-            // The plant: each joint moves 1 µm per exchange and per newton of its effort.
-            let mut positions = [0.0f64; 4];
-            while !stop.load(Ordering::Relaxed) {
-                let answered = segment
-                    .answer(
-                        &link,
-                        &mut buffer,
-                        Duration::from_millis(10),
-                        &now,
-                        &mut dropped,
-                        &mut |drives| {
-                            for (drive, q) in drives.iter_mut().zip(&mut positions) {
-                                let effort = drive.effort().unwrap_or(0.0);
-                                *q += effort * 1e-6;
-                                drive.set_feedback(*q, 0.0, effort);
-                            }
-                        },
-                    )
-                    .expect("the drives' link");
-                if let Some(processed) = answered {
-                    frames += 1;
-                    exchanges += u64::from(processed.exchange);
-                }
-                segment.poll(now());
-            }
-            (frames, exchanges, dropped)
-        })
-    };
-    ready_rx.recv_timeout(Duration::from_secs(10)).expect("the drives' link opened");
+    let drives = emulated_drives(&ns.name, &ns.drive_end, stop.clone(), specs(), &[]);
 
     let python = ns
         .command("python3")
@@ -429,21 +389,22 @@ fn soem_against_the_simulator(clock: &str, script: &str) -> (serde_json::Value, 
     (out, domain)
 }
 
-/// The emulated cell drives in a thread of the test, in namespace `ns`, until `stop`; a plant
-/// that moves each joint 1 µm per exchange and per newton. `faulted` drives start faulted.
-fn cell_drives(
+/// Emulated drives of `specs` in a thread of the test, in namespace `ns` on `end`, until
+/// `stop`; a plant that moves each joint 1 µm per exchange and per newton. `faulted` drives
+/// start faulted. The thread returns the frames, exchanges and dropped frames it saw.
+fn emulated_drives(
     ns: &str,
     end: &str,
     stop: Arc<AtomicBool>,
+    specs: Vec<DriveSpec>,
     faulted: &[usize],
-) -> std::thread::JoinHandle<()> {
+) -> std::thread::JoinHandle<(u64, u64, u64)> {
     let (ns, end, faulted) = (ns.to_owned(), end.to_owned(), faulted.to_vec());
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let thread = std::thread::spawn(move || {
         enter(&ns);
         let link = RawLink::open(&end).expect("the drives' end of the veth pair");
-        let config = sandcell_ethercat::emulator::SegmentConfig::default();
-        let mut segment = Segment::new(config.drives, true);
+        let mut segment = Segment::new(specs, true);
         for &axis in &faulted {
             segment.drives_mut()[axis]
                 .raise_fault(sandcell_ethercat::cia402::error_code::OVER_CURRENT);
@@ -451,10 +412,11 @@ fn cell_drives(
         ready_tx.send(()).unwrap();
         let start = Instant::now();
         let now = move || start.elapsed().as_nanos() as u64;
-        let (mut buffer, mut dropped) = (vec![0u8; 2048], 0u64);
+        let mut buffer = vec![0u8; 2048];
+        let (mut frames, mut exchanges, mut dropped) = (0u64, 0u64, 0u64);
         let mut positions = [0.0f64; 4];
         while !stop.load(Ordering::Relaxed) {
-            segment
+            let answered = segment
                 .answer(
                     &link,
                     &mut buffer,
@@ -470,8 +432,13 @@ fn cell_drives(
                     },
                 )
                 .expect("the drives' link");
+            if let Some(processed) = answered {
+                frames += 1;
+                exchanges += u64::from(processed.exchange);
+            }
             segment.poll(now());
         }
+        (frames, exchanges, dropped)
     });
     ready_rx.recv_timeout(Duration::from_secs(10)).expect("the drives' link opened");
     thread
@@ -489,7 +456,8 @@ fn the_driver_starts_the_segment_and_walks_a_faulted_drive_to_operation_enabled(
     }
     let ns = Namespace::new("ecdrv");
     let stop = Arc::new(AtomicBool::new(false));
-    let drives = cell_drives(&ns.name, &ns.drive_end, stop.clone(), &[1]);
+    let cell = sandcell_ethercat::emulator::SegmentConfig::default().drives;
+    let drives = emulated_drives(&ns.name, &ns.drive_end, stop.clone(), cell, &[1]);
     // The driver's side: this thread joins the namespace.
     enter(&ns.name);
     let config = EthercatConfig { interface: ns.main_end.clone(), ..EthercatConfig::default() };

@@ -390,16 +390,4 @@ impl Bus {
         }
         Ok(Exchanged { wkc: response.working_counter, inputs, in_op })
     }
-
-    /// Asks the SubDevice of `axis` back into OP, acknowledging its error (after a sync
-    /// manager watchdog, say).
-    pub fn request_op(&mut self, axis: usize) -> Result<(), String> {
-        let md = &self.main.maindevice;
-        let at = *self.order.get(axis).ok_or("no such axis")?;
-        let device = self.group.subdevice(md, at).map_err(|e| describe(&e))?;
-        // AL control: OP with the error acknowledged.
-        futures_lite::future::block_on(device.register_write(0x0120u16, 0x0018u16))
-            .map(|_| ())
-            .map_err(|e| describe(&e))
-    }
 }

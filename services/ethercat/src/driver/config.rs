@@ -2,8 +2,6 @@
 //! `[devices.robot.settings]` of a cell config): the interface, the cycle, and one axis per
 //! drive with the identity it must have and the units it speaks.
 
-use std::path::Path;
-
 use serde::{Deserialize, Serialize};
 
 use crate::cia402::AxisScale;
@@ -73,18 +71,6 @@ impl Default for EthercatConfig {
 }
 
 impl EthercatConfig {
-    /// Reads a config file (every key optional, unknown keys refused).
-    pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| anyhow::anyhow!("reading the EtherCAT config {}: {e}", path.display()))?;
-        let config: Self = toml::from_str(&text)
-            .map_err(|e| anyhow::anyhow!("the EtherCAT config {}: {e}", path.display()))?;
-        config
-            .validate()
-            .map_err(|e| anyhow::anyhow!("the EtherCAT config {}: {e}", path.display()))?;
-        Ok(config)
-    }
-
     /// Checks what a file may get wrong.
     pub fn validate(&self) -> Result<(), String> {
         if self.interface.is_empty() {
