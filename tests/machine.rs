@@ -464,3 +464,35 @@ fn a_gripper_that_does_not_confirm_and_a_missing_part_leave_the_object_unstarted
     let paused = incidents(&records, "supervisor");
     assert_eq!(paused.len(), 2, "{paused:?}");
 }
+
+#[test]
+fn a_part_lost_from_the_gripper_is_a_safe_stop_and_the_robot_goes_back_to_the_dock_for_it() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut cell =
+        Cell::start("partlost", |t| format!("{t}\n[machine]\npart-timeout-s = 2.0\n"), false);
+    cell.until("part_taken", Duration::from_secs(120), |_| true);
+    // The gripper's closed sensor goes off while the part touches the belt: the cell finds the
+    // part lost before it inspects the face.
+    cell.drill(&["gripper-sensor-off", "--when", "in-contact"]);
+    let stop = cell.until("safe_stop", Duration::from_secs(300), |e| {
+        e["why"].as_str().is_some_and(|w| w.contains("does not hold the part"))
+    });
+    assert_eq!(stop["state"], "inspecting", "{stop}");
+    // Back at the dock the gripper is opened to take the part again; closed on it, it does not
+    // report closed while its sensor is off.
+    let held = cell.until("held", Duration::from_secs(120), |_| true);
+    let reason = held["reason"].as_str().unwrap();
+    assert!(reason.contains("the gripper did not report closed"), "{reason}");
+    // The sensor mended, the part held is kept, scanned again and sanded.
+    cell.drill(&["gripper-sensor-back"]);
+    cell.cell_ok(&["resume"]);
+    cell.until("inspected", Duration::from_secs(300), |e| e["passed"] == true);
+    let records = cell.finish();
+    let lost = incidents(&records, "supervisor");
+    assert!(
+        lost.iter().any(|w| w.contains("does not hold the part before inspecting")),
+        "{lost:?}"
+    );
+    let started = records.iter().filter(|r| matches!(r, Record::ObjectStarted { .. })).count();
+    assert_eq!(started, 1, "the object is the same part, started once: {records:?}");
+}

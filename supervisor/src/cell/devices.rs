@@ -182,6 +182,9 @@ impl Cell {
             ));
         }
         latch.reset = true;
+        // The drops of the cause's input taken in above came before the state that shows it
+        // back; left for the safety watch, they would take the reset back at its next look.
+        self.io_dropped &= !latch.cause.input().bit();
         self.update_safety_text();
         Ok("safety stop reset: `sandcell cell resume` goes on".to_owned())
     }

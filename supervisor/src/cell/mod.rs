@@ -83,6 +83,10 @@ enum Interrupt {
     Held(String),
     /// The belt's converter faulted (its code) while the object touched the belt.
     BeltFault(u32),
+    /// A step that needs the part found the gripper not holding it (a simulator restarted at
+    /// power-on, a gripper opened by hand): a safe stop, then the part is taken again at the
+    /// dock and scanned.
+    PartLost(String),
 }
 
 type StepResult<T> = Result<T, Interrupt>;
@@ -505,6 +509,17 @@ impl Cell {
                     why: reason.clone(),
                 });
                 self.apply(Event::SafeStop { reason, then: State::Transition })?;
+                Ok(None)
+            }
+            Interrupt::PartLost(reason) => {
+                self.hold_robot();
+                self.brake_robot();
+                self.incident("supervisor", &reason);
+                self.emit(report::Event::SafeStop {
+                    state: state.name().to_owned(),
+                    why: reason.clone(),
+                });
+                self.apply(Event::SafeStop { reason, then: State::Homing })?;
                 Ok(None)
             }
             Interrupt::Held(reason) => {

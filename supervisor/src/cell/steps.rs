@@ -6,7 +6,7 @@ use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 use sandcell_ipc::msg::{
-    CloudPurpose, DeviceOp, InspectorRequest, JobState as State, ModelerOp, PlannerOp,
+    CloudPurpose, DeviceOp, InspectorRequest, IoInput, JobState as State, ModelerOp, PlannerOp,
     PlannerReply, PlannerRequest, ReplyCode, Verdict, fail_reasons,
 };
 
@@ -19,6 +19,9 @@ impl Cell {
     /// The step of `state`: the event it ends with.
     pub(super) fn step(&mut self, state: State) -> StepResult<Event> {
         self.observe_cell_time();
+        if needs_part(state) {
+            self.check_part_held(state)?;
+        }
         match state {
             State::Idle => Ok(Event::Start),
             State::Homing => self.home(),
@@ -32,6 +35,21 @@ impl Cell {
             State::Inspecting => self.inspect(),
             State::ObjectDone => self.object_done(),
             other => Err(Interrupt::Fatal(format!("no step for state {}", other.name()))),
+        }
+    }
+
+    /// The gripper still holds the part before a step that needs it. What the cell knows of the
+    /// part (its scans, model and plan, the faces done) stays true only while it is held; a
+    /// gripper found open sends the job back to the dock (after a safe stop) to take it again.
+    fn check_part_held(&mut self, state: State) -> StepResult<()> {
+        self.refresh_machine();
+        match self.last_io {
+            Some(io) if !io.input(IoInput::GripperClosed) => Err(Interrupt::PartLost(format!(
+                "the gripper does not hold the part before {} (its closed sensor is off): the \
+                 part is taken again at the dock",
+                state.name()
+            ))),
+            _ => Ok(()),
         }
     }
 
@@ -482,4 +500,19 @@ fn describe_reasons(bits: u32) -> String {
         out.push("too little of the face seen");
     }
     out.join(", ")
+}
+
+/// States whose step works on the part in the gripper (taken at homing, left at the object's
+/// end). Not the sanding and the retract: a part found lost in contact is retracted first
+/// and found so before its inspection.
+fn needs_part(state: State) -> bool {
+    matches!(
+        state,
+        State::Scanning
+            | State::Modeling
+            | State::Planning
+            | State::Transition
+            | State::Approach
+            | State::Inspecting
+    )
 }

@@ -1,7 +1,7 @@
 //! `sandcell probe drill`: tells the simulator to do what a real cell's surroundings do to it
 //! (an emergency stop, the guard door, the air, the feeder, a converter fault, a jammed gripper,
-//! the panel's buttons), now or at a moment the robot's motion picks: for tests, for
-//! commissioning the job's reactions, for training operators.
+//! a failed sensor, the panel's buttons), now or at a moment the robot's motion picks: for
+//! tests, for commissioning the job's reactions, for training operators.
 
 use std::time::Duration;
 
@@ -41,6 +41,11 @@ pub enum Drill {
     GripperJam,
     /// The gripper's cylinder moves again.
     GripperFree,
+    /// The gripper's closed sensor reads off (its cable cut, or the part slipped out of the
+    /// fingers).
+    GripperSensorOff,
+    /// The gripper's closed sensor reads the cylinder again.
+    GripperSensorBack,
 }
 
 /// When.
@@ -90,6 +95,8 @@ impl DrillArgs {
             Drill::FeederOn => (SimOp::Feeder, None, 1),
             Drill::GripperJam => (SimOp::JamGripper, None, 1),
             Drill::GripperFree => (SimOp::JamGripper, None, 0),
+            Drill::GripperSensorOff => (SimOp::HoldInput, Some(IoInput::GripperClosed), 0),
+            Drill::GripperSensorBack => (SimOp::ReleaseInput, Some(IoInput::GripperClosed), 0),
         };
         let trigger = match self.when {
             When::Now => SimTrigger::Now,
