@@ -186,6 +186,7 @@ fn service(name: &str, args: Vec<String>) -> anyhow::Result<()> {
         "controller" => sandcell_controller::service::run(service_args(name, args)?),
         "inspector" => sandcell_inspector::service::run(service_args(name, args)?),
         "netft" => sandcell_netft::service::run(service_args(name, args)?),
+        "ethercat" => sandcell_ethercat::driver::service::run(service_args(name, args)?),
         "scanner-files" => sandcell_scanfiles::service::run(service_args(name, args)?),
         _ => anyhow::bail!(
             "unknown service {name:?}: this build runs {}",

@@ -15,6 +15,10 @@
 //! - The cell's driver (`sandcell_ethercat::driver`) against the emulated drives: the scan,
 //!   a wrong identity, a missing SubDevice and a missing interface refused with what is wrong,
 //!   a faulted drive walked to operation enabled, a torque step.
+//! - The driver's process (`sandcell service ethercat`) driving the simulator's drives in
+//!   lockstep: released, a torque step on x moves it as the simulator's own robot over
+//!   iceoryx2 moves for the same commands, within an encoder count, and every state carries
+//!   the simulator's cell time.
 //!
 //! Needs root (namespaces, raw sockets), as CI has; elsewhere it says so and passes.
 
@@ -32,6 +36,13 @@ use sandcell_ethercat::cia402::AxisScale;
 use sandcell_ethercat::emulator::sii::Identity;
 use sandcell_ethercat::emulator::{Drive, DriveSpec, Segment};
 use sandcell_ethercat::link::RawLink;
+use sandcell_ipc::msg::{
+    CommandMode, DeviceOp, DeviceRequest, DriveStatus, JointCommand, ServiceState,
+};
+use sandcell_ipc::runtime::create_node;
+use sandcell_ipc::services::{
+    HEARTBEAT, JOINT_COMMAND, JOINT_STATE, ROBOT_COMMAND, ROBOT_STATUS, WRENCH,
+};
 use sandcell_ipc::testing::TestDomain;
 use sandcell_sim::config::SimConfig;
 use sandcell_sim::drives::DriveCoupling;
@@ -524,4 +535,143 @@ fn the_driver_starts_the_segment_and_walks_a_faulted_drive_to_operation_enabled(
     );
     stop.store(true, Ordering::Relaxed);
     drives.join().unwrap();
+}
+
+/// Drives the robot of `domain` in lockstep as the controller would, by cell time: released
+/// at once, held on its brakes (brake-mode commands) until 100 ms, then 10 ms of zero torque,
+/// then x pushed with 40 N for 300 ms. The x position of every state from 110 ms on; whether
+/// every such state's cell time was the newest wrench's (the simulator's clock); the newest
+/// robot status.
+fn torque_step(domain: &TestDomain) -> (Vec<f64>, bool, Option<DriveStatus>) {
+    const BRAKED_MS: u64 = 100;
+    const PUSH_MS: u64 = BRAKED_MS + 10;
+    let node = create_node("torque-step", domain.domain()).unwrap();
+    let states = JOINT_STATE.receiver(&node, 16).unwrap();
+    let wrenches = WRENCH.receiver(&node, 64).unwrap();
+    let statuses = ROBOT_STATUS.receiver(&node, 16).unwrap();
+    let mut commands = JOINT_COMMAND.sender(&node).unwrap();
+    let robot = ROBOT_COMMAND.client(&node).unwrap();
+    let release = DeviceRequest { request_id: 1, op: DeviceOp::Release.code(), arg: 0 };
+    let (mut pending, mut released) = (None, false);
+    let (mut xs, mut same_clock) = (Vec::new(), true);
+    let (mut wrench_ns, mut status) = (None, None);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while xs.len() < 301 {
+        assert!(Instant::now() < deadline, "no 301 states in 60 s: released {released}, {xs:?}");
+        let Some(sample) = states.receive().unwrap() else {
+            states.wait(Duration::from_millis(10)).unwrap();
+            continue;
+        };
+        let state = *sample.payload();
+        while let Some(w) = wrenches.receive().unwrap() {
+            wrench_ns = Some(w.payload().stamp.cell_time_ns);
+        }
+        if let Some(s) = statuses.latest().unwrap() {
+            status = Some(s);
+        }
+        if !released && pending.is_none() {
+            // Sent again at the next state until a server takes it.
+            pending = Some(robot.request(release).unwrap()).filter(|p| p.reached_a_server());
+        }
+        if let Some(reply) = pending.as_ref().and_then(|p| p.receive().unwrap()) {
+            assert!(reply.status.is_ok(), "release: {}", reply.status.message.as_str());
+            (released, pending) = (true, None);
+        }
+        let ms = state.stamp.cell_time_ns / 1_000_000;
+        let mut command = JointCommand { tick: state.tick, ..JointCommand::default() };
+        if ms < BRAKED_MS {
+            command.mode = CommandMode::Brake.code();
+        } else {
+            assert!(released, "the robot was not released within {BRAKED_MS} ms of cell time");
+            command.mode = CommandMode::Torque.code();
+            if ms >= PUSH_MS {
+                command.tau[0] = 40.0;
+                xs.push(state.q[0]);
+                same_clock &= wrench_ns == Some(state.stamp.cell_time_ns);
+            }
+        }
+        commands.send(command).unwrap();
+    }
+    (xs, same_clock, status)
+}
+
+/// Stops a process this test started (SIGTERM) and waits for it: its exit status.
+fn terminate(child: &mut std::process::Child) -> std::process::ExitStatus {
+    // SAFETY: plain syscall on a process this test started.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+    child.wait().unwrap()
+}
+
+#[test]
+fn the_driver_drives_the_simulators_drives_in_lockstep_as_the_simulator_drives_its_own_robot() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    if !root_user() {
+        println!("not root: no network namespace of the test's own, nothing checked");
+        return;
+    }
+    // The reference: the simulator's robot over iceoryx2.
+    let direct = TestDomain::new("ecref");
+    let mut sim = common::spawn(&direct, "sim", &["service", "sim", "--clock", "lockstep"]);
+    let (reference, _, _) = torque_step(&direct);
+    common::stop(&mut sim);
+
+    // The same robot behind its emulated drives, driven by the cell's EtherCAT driver.
+    let ns = Namespace::new("eclock");
+    let domain = TestDomain::new("eclock");
+    let run = |args: &[&str]| {
+        let mut command = ns.command(env!("CARGO_BIN_EXE_sandcell"));
+        command.args(args).stdin(Stdio::null()).stdout(Stdio::null()).stderr(Stdio::inherit());
+        command.env("SANDCELL_LOG", "warn").envs(domain.env());
+        command.spawn().unwrap()
+    };
+    let node = create_node("eclock-watch", domain.domain()).unwrap();
+    let beats = HEARTBEAT.receiver(&node, 64).unwrap();
+    let mut drives = run(&["service", "sim", "--clock", "lockstep", "--ethercat", &ns.drive_end]);
+    // The driver scans once at start: the drives answer first.
+    let pid = drives.id();
+    common::cell::wait_for("the simulator's drives", Duration::from_secs(30), || {
+        let mut ready = false;
+        while let Some(beat) = beats.receive().unwrap() {
+            let beat = beat.payload();
+            ready |= beat.pid == pid && beat.state() == Some(ServiceState::Ready);
+        }
+        ready
+    });
+    drop((beats, node));
+    let mut driver = run(&[
+        "service",
+        "ethercat",
+        "--clock",
+        "lockstep",
+        "--no-realtime",
+        "--interface",
+        &ns.main_end,
+    ]);
+    let (through, same_clock, status) = torque_step(&domain);
+    assert!(terminate(&mut driver).success(), "the driver stopped on SIGTERM");
+    assert!(terminate(&mut drives).success(), "the simulator stopped on SIGTERM");
+
+    assert!(same_clock, "every state's cell time is the simulator's");
+    let status = status.expect("the driver's robot/status");
+    assert_eq!((status.lost_frames, status.wkc_errors), (0, 0), "{status:?}");
+    assert!(status.cycles > 300 && status.stopped == 0, "{status:?}");
+    // Equal within the encoder's count (the torque, 100 ‰ of 400 N, is exact).
+    let count =
+        1.0 / sandcell_ethercat::driver::EthercatConfig::default().axes[0].scale.counts_per_unit;
+    let moved = reference[300] - reference[0];
+    assert!(moved > 1e-3, "40 N for 300 ms moves x by millimetres: {moved}");
+    let mut largest = 0.0f64;
+    for (k, (a, b)) in reference.iter().zip(&through).enumerate() {
+        let (a, b) = (a - reference[0], b - through[0]);
+        assert!((a - b).abs() <= 1.5 * count, "tick {k}: {a} m directly, {b} m over EtherCAT");
+        largest = largest.max((a - b).abs());
+    }
+    println!(
+        "x moved {:.3} mm in 300 ms; over EtherCAT within {:.2} encoder counts of the direct run",
+        moved * 1e3,
+        largest / count
+    );
+    for domain in [&direct, &domain] {
+        assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
+    }
 }

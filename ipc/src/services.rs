@@ -15,11 +15,11 @@ use iceoryx2::prelude::ZeroCopySend;
 
 use crate::msg::{
     BeltRequest, BeltState, CellState, CloudHeader, ControllerReply, ControllerRequest,
-    ControllerStatus, DeviceReply, DeviceRequest, Heartbeat, InspectionResult, InspectorReply,
-    InspectorRequest, IoRequest, IoState, JointCommand, JointState, MAX_CLOUD_POINTS,
-    MAX_WAYPOINTS, ModelerReply, ModelerRequest, ObjectModel, PlannerReply, PlannerRequest, Point,
-    ScannerReply, ScannerRequest, SensorStatus, SimRequest, SupervisorReply, SupervisorRequest,
-    TrajectoryHeader, Waypoint, WrenchSample,
+    ControllerStatus, DeviceReply, DeviceRequest, DriveStatus, Heartbeat, InspectionResult,
+    InspectorReply, InspectorRequest, IoRequest, IoState, JointCommand, JointState,
+    MAX_CLOUD_POINTS, MAX_WAYPOINTS, ModelerReply, ModelerRequest, ObjectModel, PlannerReply,
+    PlannerRequest, Point, ScannerReply, ScannerRequest, SensorStatus, SimRequest, SupervisorReply,
+    SupervisorRequest, TrajectoryHeader, Waypoint, WrenchSample,
 };
 
 /// Quality of service of a publish-subscribe service.
@@ -209,6 +209,8 @@ pub const JOINT_STATE: Topic<JointState> = Topic::new("sandcell/robot/joint_stat
 /// Joint commands from the controller, one per joint state.
 pub const JOINT_COMMAND: Topic<JointCommand> =
     Topic::new("sandcell/robot/joint_command", STREAM_QOS);
+/// The EtherCAT driver's drives and bus (cycles, losses, faults); hardware drivers only.
+pub const ROBOT_STATUS: Topic<DriveStatus> = Topic::new("sandcell/robot/status", STATE_QOS);
 /// Wrench samples from the force sensor (or the simulator), 1 kHz.
 pub const WRENCH: Topic<WrenchSample> = Topic::new("sandcell/sensor/wrench", STREAM_QOS);
 
@@ -343,6 +345,7 @@ pub fn catalogue() -> Vec<ServiceInfo> {
     vec![
         JOINT_STATE.info(),
         JOINT_COMMAND.info(),
+        ROBOT_STATUS.info(),
         WRENCH.info(),
         SENSOR_STATUS.info(),
         IO_STATE.info(),

@@ -1,4 +1,4 @@
-//! The robot drives: joint state out, joint command in.
+//! The robot drives: joint state out, joint command in, and the EtherCAT driver's status.
 //!
 //! Joint order everywhere: `q = [x, y, θ1, θ2]` (CELL.md §2). x and y are prismatic (m, N),
 //! θ1 and θ2 revolute (rad, N·m). Positions are in the joint frames of the robot: x and y are the
@@ -7,7 +7,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-use super::{Stamp, codes::wire_enum, impl_stamped};
+use super::{MessageText, Stamp, codes::wire_enum, impl_stamped};
 
 /// Number of robot joints.
 pub const JOINTS: usize = 4;
@@ -86,4 +86,38 @@ impl JointCommand {
     }
 }
 
-impl_stamped!(JointState, JointCommand);
+/// The EtherCAT driver's drives and bus, every 100 ms and at once when a stop begins or ends;
+/// hardware drivers only (the simulator's robot has no bus and publishes none).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("sandcell/DriveStatus")]
+pub struct DriveStatus {
+    /// Sequence number and times.
+    pub stamp: Stamp,
+    /// Process-data exchanges since the driver started.
+    pub cycles: u64,
+    /// Cycles that began later than their period allows (realtime).
+    pub late_cycles: u64,
+    /// Frames that did not come back.
+    pub lost_frames: u64,
+    /// Exchanges with a wrong working counter.
+    pub wkc_errors: u64,
+    /// Quick stops: faults that stopped the drives.
+    pub quick_stops: u64,
+    /// The longest exchange round trip since the previous status, ns.
+    pub max_round_trip_ns: u64,
+    /// Per axis, its drive's statusword (0x6041).
+    pub statusword: [u16; JOINTS],
+    /// Per axis, its drive's error code (0x603F).
+    pub error_code: [u16; JOINTS],
+    /// Bit per axis: its SubDevice is in OP.
+    pub in_op: u32,
+    /// 1 while the drives are stopped (held or quick-stopped) until released.
+    pub stopped: u32,
+    /// The fault that stopped the drives, naming the axis and the cause; empty otherwise.
+    pub fault: MessageText,
+    /// Always 0.
+    pub reserved: u32,
+}
+
+impl_stamped!(JointState, JointCommand, DriveStatus);

@@ -74,6 +74,35 @@ pub mod error_code {
     /// Device specific (the emulated drives'): the safe torque off input is open, the power
     /// stage cannot be on. A real drive reports this with its maker's own code.
     pub const SAFE_TORQUE_OFF: u16 = 0xFF10;
+
+    /// An error code in words: the codes above and a few common ones of CiA 402, else its
+    /// class (the upper bits, as CiA 301's emergency codes are grouped).
+    pub fn describe(code: u16) -> &'static str {
+        match code {
+            0 => "no error",
+            OVER_CURRENT => "continuous over-current",
+            COMMUNICATION_LOST => "communication lost: the process data stopped",
+            SAFE_TORQUE_OFF => "safe torque off",
+            0x3210 => "DC link over-voltage",
+            0x3220 => "DC link under-voltage",
+            0x4310 => "drive over-temperature",
+            0x7305 => "position encoder fault",
+            0x8611 => "following error",
+            _ => match code >> 12 {
+                0x1 => "generic error",
+                0x2 => "current",
+                0x3 => "voltage",
+                0x4 => "temperature",
+                0x5 => "device hardware",
+                0x6 => "device software",
+                0x7 => "additional module",
+                0x8 => "monitoring",
+                0x9 => "external error",
+                0xF => "device specific",
+                _ => "unknown error class",
+            },
+        }
+    }
 }
 
 /// Quick stop option code 2: stop on the quick stop ramp, then switch on disabled.

@@ -32,7 +32,7 @@ use crate::config::SimConfig;
 use crate::drives::DriveCoupling;
 use crate::object::Object;
 use crate::scanner::{Profile, Scanner};
-use crate::world::{BrakeCause, Snapshot, World};
+use crate::world::{BrakeCause, Snapshot, TICK_NS, World};
 
 /// Arguments of `sandcell service sim`.
 #[derive(Debug, Args, Clone)]
@@ -436,8 +436,10 @@ fn tick_loop(
 /// torques. In lockstep every process-data exchange is one tick (the MainDevice's cycle is
 /// the clock) and returns the state its own command led to; in realtime the world follows
 /// wall time at 1 kHz with the drives' latest outputs, and a thread of its own answers the
-/// frames. Either way a MainDevice that stops exchanging trips the drives' sync manager
-/// watchdog. Device requests, drills and scans are served as over iceoryx2.
+/// frames. In lockstep the segment runs on cell time (the drives' reference clock reads it,
+/// and since no cell time passes between exchanges their watchdog never runs out); in
+/// realtime on host time, and a MainDevice that stops exchanging trips the drives' sync
+/// manager watchdog. Device requests, drills and scans are served as over iceoryx2.
 fn ethercat_loop(
     rt: &mut Runtime,
     world: &mut World,
@@ -484,11 +486,16 @@ fn ethercat_loop(
             if let Some(link) = &link {
                 let mut published = Ok(());
                 let mut segment = lock(&segment);
+                // The segment's time is cell time: a frame is processed at the end of the tick
+                // it may step, and the drives' reference clock, their watchdog and the state
+                // an exchange returns all tell that time. Between two exchanges no cell time
+                // passes, so in lockstep the drives' watchdog never runs out.
+                let frame_ns = world.cell_time_ns() + TICK_NS;
                 segment.answer(
                     link,
                     &mut buffer,
                     Duration::from_millis(5),
-                    &host_ns,
+                    &|| frame_ns,
                     &mut dropped,
                     &mut |drives| {
                         coupling.tick(world, drives);
@@ -499,7 +506,7 @@ fn ethercat_loop(
                     },
                 )?;
                 published?;
-                segment.poll(host_ns());
+                segment.poll(frame_ns);
             } else {
                 let tick = ticker.wait();
                 missed = tick.missed;

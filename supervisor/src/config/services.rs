@@ -8,7 +8,7 @@ use serde::Deserialize;
 
 /// The services built into the `sandcell` binary, as `builtin = "…"` names them.
 pub const BUILTINS: &[&str] =
-    &["sim", "modeler", "planner", "controller", "inspector", "netft", "scanner-files"];
+    &["sim", "modeler", "planner", "controller", "inspector", "netft", "ethercat", "scanner-files"];
 
 /// The roles the job needs a service for.
 pub const REQUIRED_ROLES: &[&str] = &["modeler", "planner", "controller", "inspector"];

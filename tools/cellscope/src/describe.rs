@@ -5,8 +5,8 @@
 use base64::Engine as _;
 use sandcell_ipc::msg::{
     BeltState, CellState, CloudFrame, CloudHeader, CloudPurpose, CommandMode, ControlPhase,
-    ControllerStatus, Health, Heartbeat, InspectionResult, IoInput, IoLink, IoOutput, IoState,
-    JobState, JointCommand, JointState, ObjectModel, Point, SegmentKind, SensorStatus,
+    ControllerStatus, DriveStatus, Health, Heartbeat, InspectionResult, IoInput, IoLink, IoOutput,
+    IoState, JobState, JointCommand, JointState, ObjectModel, Point, SegmentKind, SensorStatus,
     ServiceState, Stamp, TrajectoryHeader, Verdict, Waypoint, WrenchSample, belt_flags,
     drive_flags, fail_reasons, machine_known, safety_flags, sensor_flags, slice_bytes,
 };
@@ -80,6 +80,26 @@ impl Describe for WrenchSample {
                 (sensor_flags::SATURATED, "saturated"),
                 (sensor_flags::UNBIASED, "unbiased"),
             ]),
+        })
+    }
+}
+
+impl Describe for DriveStatus {
+    fn json(&self) -> Value {
+        let axes: Vec<Value> = (0..self.statusword.len())
+            .map(|axis| {
+                json!({
+                    "statusword": format!("{:#06x}", self.statusword[axis]),
+                    "error_code": format!("{:#06x}", self.error_code[axis]),
+                    "in_op": self.in_op & (1 << axis) != 0,
+                })
+            })
+            .collect();
+        json!({
+            "stamp": stamp(&self.stamp), "cycles": self.cycles, "late_cycles": self.late_cycles,
+            "lost_frames": self.lost_frames, "wkc_errors": self.wkc_errors,
+            "quick_stops": self.quick_stops, "max_round_trip_us": self.max_round_trip_ns as f64 * 1e-3,
+            "axes": axes, "stopped": self.stopped != 0, "fault": self.fault.as_str(),
         })
     }
 }

@@ -23,6 +23,9 @@ macro_rules! with_topic {
         } else if name == JOINT_COMMAND.name {
             let $t = &JOINT_COMMAND;
             Ok($fixed)
+        } else if name == ROBOT_STATUS.name {
+            let $t = &ROBOT_STATUS;
+            Ok($fixed)
         } else if name == WRENCH.name {
             let $t = &WRENCH;
             Ok($fixed)

@@ -28,6 +28,14 @@ const MAX_PDU_DATA: usize = PduStorage::element_size(1100);
 /// The ESC register of the sync manager watchdog time (units of the watchdog divider: 100 µs
 /// by default).
 const SM_WATCHDOG_REGISTER: u16 = 0x0420;
+/// The ESC registers of the AL control, and of distributed clocks: the receive-time latch
+/// (a write latches), the local time the latch took, the system time.
+const AL_CONTROL_REGISTER: u16 = 0x0120;
+const DC_RECEIVE_TIME_REGISTER: u16 = 0x0900;
+const DC_RECEIVE_TIME_ECAT_REGISTER: u16 = 0x0918;
+const DC_SYSTEM_TIME_REGISTER: u16 = 0x0910;
+/// AL control: OP, with the error acknowledged.
+const AL_OP_ACK: u16 = 0x08 | 0x10;
 
 /// Why the segment did not start.
 #[derive(Debug, Error)]
@@ -246,6 +254,9 @@ pub struct Bus {
     order: Vec<usize>,
     /// The working counter an exchange must come back with.
     pub expected_wkc: u16,
+    /// The distributed clocks' reference: its system time less its local time, when the
+    /// segment has one.
+    dc_offset: Option<u64>,
 }
 
 impl std::fmt::Debug for Bus {
@@ -266,6 +277,11 @@ pub struct Exchanged {
     pub inputs: Vec<Inputs>,
     /// Per axis, whether its SubDevice reported OP.
     pub in_op: Vec<bool>,
+    /// The reference clock's local time at the exchange, ns: the system time the frame read
+    /// less the system-to-local difference measured at start (`None` without distributed
+    /// clocks). Emulated drives in lockstep run their reference clock on cell time, so this is
+    /// the cell time of the inputs.
+    pub reference_time_ns: Option<u64>,
 }
 
 impl Bus {
@@ -352,7 +368,29 @@ impl Bus {
         let group = futures_lite::future::block_on(group.into_op(md))
             .map_err(|e| StartError::State { state: "OP", error: describe(&e) })?;
         let subdevices = group.len() as u16;
-        let bus = Self { main, group, order, expected_wkc: 3 * subdevices };
+        // The reference clock is the first SubDevice with distributed clocks (as ethercrab
+        // chose it at the scan).
+        let reference = group.iter(md).find(|d| d.dc_support().any());
+        // Its local time, latched, against its system time: exact while the segment's time
+        // stands between frames, as the emulated drives' does in lockstep (where the local
+        // time is cell time); a real segment's clock moves on between the two reads, and its
+        // states are stamped with the host's clock instead.
+        let dc_offset = match reference {
+            Some(device) => {
+                let clock = |e: CrabError| StartError::State {
+                    state: "OP",
+                    error: format!("reading the reference clock: {}", describe(&e)),
+                };
+                block(device.register_write(DC_RECEIVE_TIME_REGISTER, 0u32)).map_err(clock)?;
+                let local = block(device.register_read::<u64>(DC_RECEIVE_TIME_ECAT_REGISTER))
+                    .map_err(clock)?;
+                let system =
+                    block(device.register_read::<u64>(DC_SYSTEM_TIME_REGISTER)).map_err(clock)?;
+                Some(system.wrapping_sub(local))
+            }
+            None => None,
+        };
+        let bus = Self { main, group, order, expected_wkc: 3 * subdevices, dc_offset };
         // Every SubDevice's outputs: its controlword 0 (disable voltage), until the cycle runs.
         for at in 0..bus.group.len() {
             if let Ok(device) = bus.group.subdevice(&bus.main.maindevice, at) {
@@ -373,8 +411,12 @@ impl Bus {
                 out.pack(&mut raw[..OUTPUT_BYTES]);
             }
         }
-        let response =
-            futures_lite::future::block_on(self.group.tx_rx(md)).map_err(|e| describe(&e))?;
+        let response = futures_lite::future::block_on(self.group.tx_rx_sync_system_time(md))
+            .map_err(|e| describe(&e))?;
+        let reference_time_ns = match (response.extra, self.dc_offset) {
+            (Some(system), Some(offset)) => Some(system.wrapping_sub(offset)),
+            _ => None,
+        };
         let mut inputs = Vec::with_capacity(self.order.len());
         let mut in_op = Vec::with_capacity(self.order.len());
         for &at in &self.order {
@@ -388,6 +430,17 @@ impl Bus {
                     .is_some_and(|s| *s == ethercrab::SubDeviceState::Op),
             );
         }
-        Ok(Exchanged { wkc: response.working_counter, inputs, in_op })
+        Ok(Exchanged { wkc: response.working_counter, inputs, in_op, reference_time_ns })
+    }
+
+    /// Asks an axis's SubDevice back to OP, its AL error acknowledged (after its sync manager
+    /// watchdog dropped it to SAFE-OP); the exchanges show when it is there.
+    pub fn request_op(&mut self, axis: usize) -> Result<(), String> {
+        let md = &self.main.maindevice;
+        let at = *self.order.get(axis).ok_or_else(|| format!("no axis {axis}"))?;
+        let device = self.group.subdevice(md, at).map_err(|e| describe(&e))?;
+        block(device.register_write(AL_CONTROL_REGISTER, AL_OP_ACK))
+            .map(|_| ())
+            .map_err(|e| describe(&e))
     }
 }

@@ -44,6 +44,15 @@ pub struct AxisConfig {
     pub scale: AxisScale,
     /// Its torque limit (written to 0x6072), per mille of the rated torque.
     pub max_torque_per_mille: u16,
+    /// The error code (0x603F) its drive reports when its safe torque off input is open: a
+    /// maker's own code (0xFF10 is the emulated drives'). The joint state then says safe
+    /// torque off, which the cell treats as the emergency stop it is.
+    #[serde(default = "default_safe_torque_off_code")]
+    pub safe_torque_off_code: u16,
+}
+
+fn default_safe_torque_off_code() -> u16 {
+    crate::cia402::error_code::SAFE_TORQUE_OFF
 }
 
 impl Default for EthercatConfig {
@@ -57,6 +66,7 @@ impl Default for EthercatConfig {
                 identity: Identity { serial: 0, ..drive.identity },
                 scale: drive.scale,
                 max_torque_per_mille: drive.max_torque_per_mille,
+                safe_torque_off_code: default_safe_torque_off_code(),
             })
             .collect();
         Self {
@@ -70,7 +80,45 @@ impl Default for EthercatConfig {
     }
 }
 
+/// An EtherCAT config cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// It cannot be read.
+    #[error("cannot read the EtherCAT config {path}: {source}")]
+    Read {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// It is not a valid EtherCAT config.
+    #[error("the EtherCAT config {path} is invalid: {message}")]
+    Invalid {
+        /// The file (or the cell config's key).
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
 impl EthercatConfig {
+    /// Reads and checks a config file (defaults for every key not given).
+    pub fn load(path: &std::path::Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { path: path.display().to_string(), source })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// Parses and checks a config; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let config: Self = toml::from_str(text)
+            .map_err(|e| ConfigError::Invalid { path: origin.into(), message: e.to_string() })?;
+        config
+            .validate()
+            .map_err(|message| ConfigError::Invalid { path: origin.into(), message })?;
+        Ok(config)
+    }
+
     /// Checks what a file may get wrong.
     pub fn validate(&self) -> Result<(), String> {
         if self.interface.is_empty() {

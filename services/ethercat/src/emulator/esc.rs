@@ -120,6 +120,10 @@ pub struct Esc {
     pub(super) outputs_new: bool,
 }
 
+/// The most the time control loop moves a local clock at one system-time write, ns (about
+/// 0.01 % of a 1 ms cycle, as an ESC's loop slews).
+const MAX_SLEW_NS: i64 = 100;
+
 impl Esc {
     /// An ESC at power-on: INIT, station address 0, its alias loaded from the SII.
     pub fn new(sii: Vec<u8>, layout: Layout, alias: u16, dc: bool, clock_offset_ns: u64) -> Self {
@@ -402,7 +406,10 @@ impl Esc {
         let magnitude = diff.unsigned_abs().min(0x7FFF_FFFF) as u32;
         let register = if diff > 0 { magnitude | 0x8000_0000 } else { magnitude };
         self.put_u32(reg::DC_SYSTEM_TIME_DIFFERENCE, register);
-        self.drift_ns += diff / 16;
+        // The time control loop slews the clock, it does not jump: a sixteenth of the
+        // difference, at most MAX_SLEW_NS a write (a MainDevice's blanking write of 0 at
+        // start-up moves a clock by no more than that).
+        self.drift_ns += (diff / 16).clamp(-MAX_SLEW_NS, MAX_SLEW_NS);
     }
 
     fn load_reply(&mut self) {

@@ -44,8 +44,10 @@ impl Segment {
                 rx: default_rx_pdo(),
                 tx: default_tx_pdo(),
             };
-            // Each ESC's clock starts at its own time (a few ms apart, as at power-on).
-            let clock_offset = 1_000_000_000 + i as u64 * 3_217_000;
+            // Each ESC's clock starts at its own time (a few ms apart, as at power-on); the
+            // first, the reference clock, with the segment's own time (cell time, for a
+            // simulator in lockstep), so that its local time is the time of every exchange.
+            let clock_offset = i as u64 * 3_217_000;
             let mut esc = Esc::new(sii::image(&contents), layout, spec.alias, dc, clock_offset);
             esc.set_line_position(i + 1 == n);
             escs.push(esc);
