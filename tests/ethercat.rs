@@ -537,12 +537,15 @@ fn the_driver_starts_the_segment_and_walks_a_faulted_drive_to_operation_enabled(
     drives.join().unwrap();
 }
 
-/// Drives the robot of `domain` in lockstep as the controller would, by cell time: released
-/// at once, held on its brakes (brake-mode commands) until 100 ms, then 10 ms of zero torque,
-/// then x pushed with 40 N for 300 ms. The x position of every state from 110 ms on; whether
-/// every such state's cell time was the newest wrench's (the simulator's clock); the newest
-/// robot status.
-fn torque_step(domain: &TestDomain) -> (Vec<f64>, bool, Option<DriveStatus>) {
+/// Drives the robot of `domain` in lockstep as the controller would, by cell time: held on its
+/// power-on brakes until 100 ms (brake-mode commands), then 10 ms of zero torque, then x
+/// pushed with 40 N for 300 ms. Released at `release_ms`: the simulator's own robot at 100 ms
+/// (waiting for the reply before the 100 ms command: released, it would take the brake-mode
+/// commands as a new brake), EtherCAT drives at once (their release walks them to switched
+/// on while the commands keep them braked, and the first torque command enables them). The x
+/// position of every state from 110 ms on; whether every such state's cell time was the
+/// newest wrench's (the simulator's clock); the newest robot status.
+fn torque_step(domain: &TestDomain, release_ms: u64) -> (Vec<f64>, bool, Option<DriveStatus>) {
     const BRAKED_MS: u64 = 100;
     const PUSH_MS: u64 = BRAKED_MS + 10;
     let node = create_node("torque-step", domain.domain()).unwrap();
@@ -569,7 +572,12 @@ fn torque_step(domain: &TestDomain) -> (Vec<f64>, bool, Option<DriveStatus>) {
         if let Some(s) = statuses.latest().unwrap() {
             status = Some(s);
         }
-        if !released && pending.is_none() {
+        let ms = state.stamp.cell_time_ns / 1_000_000;
+        if !released && ms >= release_ms && release_ms > 0 {
+            let reply = robot.call(release, Duration::from_secs(10)).unwrap();
+            assert!(reply.status.is_ok(), "release: {}", reply.status.message.as_str());
+            released = true;
+        } else if !released && ms >= release_ms && pending.is_none() {
             // Sent again at the next state until a server takes it.
             pending = Some(robot.request(release).unwrap()).filter(|p| p.reached_a_server());
         }
@@ -577,7 +585,6 @@ fn torque_step(domain: &TestDomain) -> (Vec<f64>, bool, Option<DriveStatus>) {
             assert!(reply.status.is_ok(), "release: {}", reply.status.message.as_str());
             (released, pending) = (true, None);
         }
-        let ms = state.stamp.cell_time_ns / 1_000_000;
         let mut command = JointCommand { tick: state.tick, ..JointCommand::default() };
         if ms < BRAKED_MS {
             command.mode = CommandMode::Brake.code();
@@ -612,7 +619,7 @@ fn the_driver_drives_the_simulators_drives_in_lockstep_as_the_simulator_drives_i
     // The reference: the simulator's robot over iceoryx2.
     let direct = TestDomain::new("ecref");
     let mut sim = common::spawn(&direct, "sim", &["service", "sim", "--clock", "lockstep"]);
-    let (reference, _, _) = torque_step(&direct);
+    let (reference, _, _) = torque_step(&direct, 100);
     common::stop(&mut sim);
 
     // The same robot behind its emulated drives, driven by the cell's EtherCAT driver.
@@ -647,7 +654,7 @@ fn the_driver_drives_the_simulators_drives_in_lockstep_as_the_simulator_drives_i
         "--interface",
         &ns.main_end,
     ]);
-    let (through, same_clock, status) = torque_step(&domain);
+    let (through, same_clock, status) = torque_step(&domain, 0);
     assert!(terminate(&mut driver).success(), "the driver stopped on SIGTERM");
     assert!(terminate(&mut drives).success(), "the simulator stopped on SIGTERM");
 
@@ -655,7 +662,8 @@ fn the_driver_drives_the_simulators_drives_in_lockstep_as_the_simulator_drives_i
     let status = status.expect("the driver's robot/status");
     assert_eq!((status.lost_frames, status.wkc_errors), (0, 0), "{status:?}");
     assert!(status.cycles > 300 && status.stopped == 0, "{status:?}");
-    // Equal within the encoder's count (the torque, 100 ‰ of 400 N, is exact).
+    // Equal within the encoder's quantization: each position over EtherCAT is within half a
+    // count, a displacement within one (the torque, 100 ‰ of 400 N, is exact).
     let count =
         1.0 / sandcell_ethercat::driver::EthercatConfig::default().axes[0].scale.counts_per_unit;
     let moved = reference[300] - reference[0];
@@ -663,7 +671,7 @@ fn the_driver_drives_the_simulators_drives_in_lockstep_as_the_simulator_drives_i
     let mut largest = 0.0f64;
     for (k, (a, b)) in reference.iter().zip(&through).enumerate() {
         let (a, b) = (a - reference[0], b - through[0]);
-        assert!((a - b).abs() <= 1.5 * count, "tick {k}: {a} m directly, {b} m over EtherCAT");
+        assert!((a - b).abs() <= count, "tick {k}: {a} m directly, {b} m over EtherCAT");
         largest = largest.max((a - b).abs());
     }
     println!(
@@ -674,4 +682,50 @@ fn the_driver_drives_the_simulators_drives_in_lockstep_as_the_simulator_drives_i
     for domain in [&direct, &domain] {
         assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
     }
+}
+
+#[test]
+fn the_quick_batch_with_the_robot_on_ethercat_sands_every_face_in_lockstep() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    if !root_user() {
+        println!("not root: no network namespace of the test's own, nothing checked");
+        return;
+    }
+    let ns = Namespace::new("ecbatch");
+    let domain = TestDomain::new("ecbatch");
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let quick_sim = repo.join("cells/quick/sim.toml");
+    let dir = common::cell::CellDir::with("ecbatch", |text| {
+        let sim = std::env::temp_dir()
+            .join(format!("sandcell-cell-ecbatch-{}", std::process::id()))
+            .join("sim.toml");
+        let drives = format!("\n[ethercat]\ninterface = {:?}\n", ns.drive_end);
+        std::fs::write(&sim, std::fs::read_to_string(&quick_sim).unwrap() + &drives).unwrap();
+        let robot = format!(
+            "[devices.robot]\nbackend = \"ethercat\"\nethercat = {{ interface = {:?} }}",
+            ns.main_end
+        );
+        let text = text
+            .replace("[devices.robot]\nbackend = \"sim\"", &robot)
+            .replace(&format!("{:?}", quick_sim.display().to_string()), &format!("{sim:?}"));
+        assert!(text.contains(&format!("{sim:?}")), "the quick cell names its simulator's config");
+        text + "\n[services.ethercat]\nbuiltin = \"ethercat\"\n"
+    });
+    let (ok, out) = common::cell::run_command_to_end(
+        ns.command(env!("CARGO_BIN_EXE_sandcell")),
+        &domain,
+        &dir.config(),
+        Duration::from_secs(900),
+    );
+    if !ok {
+        let log = |name: &str| {
+            let text = std::fs::read_to_string(dir.0.join(format!("state/logs/{name}.log")))
+                .unwrap_or_default();
+            let lines: Vec<&str> = text.lines().collect();
+            lines[lines.len().saturating_sub(40)..].join("\n")
+        };
+        panic!("{out}\n--- ethercat.log\n{}\n--- sim.log\n{}", log("ethercat"), log("sim"));
+    }
+    dir.assert_watch_box_batch_done();
+    assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
 }

@@ -162,8 +162,8 @@ fn check_devices_free(config: &CellConfig) -> anyhow::Result<()> {
 }
 
 /// The process set of a checked cell config: one spec per service. The simulator serves the
-/// devices whose backend is `sim`; each hardware driver gets its device's settings (the Net F/T
-/// driver as a config file written to `<state-dir>/devices/`).
+/// devices whose backend is `sim`; each hardware driver gets its device's settings (the
+/// EtherCAT and Net F/T drivers as a config file written to `<state-dir>/devices/`).
 fn process_specs(
     config: &CellConfig,
     domain: &Domain,
@@ -177,6 +177,7 @@ fn process_specs(
             simulated.push(device);
         }
         let configured = [
+            (Backend::Ethercat, device_config.ethercat.is_some()),
             (Backend::Netft, device_config.netft.is_some()),
             (Backend::Files, device_config.files.is_some()),
         ];
@@ -190,14 +191,14 @@ fn process_specs(
                 })?;
             match settings {
                 DeviceSettings::Sim => {}
-                DeviceSettings::Netft(text) => {
+                DeviceSettings::Ethercat(text) | DeviceSettings::Netft(text) => {
+                    let driver = backend.driver();
                     let dir = state_dir.join("devices");
-                    let file = dir.join(format!("{device}-netft.toml"));
+                    let file = dir.join(format!("{device}-{driver}.toml"));
                     std::fs::create_dir_all(&dir)
                         .and_then(|()| std::fs::write(&file, text))
                         .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", file.display()))?;
-                    driver_args
-                        .insert("netft", vec!["--config".into(), file.display().to_string()]);
+                    driver_args.insert(driver, vec!["--config".into(), file.display().to_string()]);
                 }
                 DeviceSettings::Files(folder) => {
                     driver_args.insert(
@@ -221,7 +222,7 @@ fn process_specs(
             let (program, mut args) = match (&service.builtin, &service.command) {
                 (Some(builtin), _) => {
                     let mut args = vec!["service".to_owned(), builtin.clone()];
-                    if matches!(builtin.as_str(), "sim" | "controller") {
+                    if matches!(builtin.as_str(), "sim" | "controller" | "ethercat") {
                         args.extend(["--clock".to_owned(), config.clock.name().to_owned()]);
                     }
                     args.extend(driver_args.get(builtin.as_str()).into_iter().flatten().cloned());
@@ -268,6 +269,7 @@ fn process_specs(
 /// True for a hardware driver whose device is served by another backend now.
 fn standby_driver(config: &CellConfig, service: &crate::config::ServiceConfig) -> bool {
     match service.role() {
+        Some("ethercat") => config.devices.robot.backend != Backend::Ethercat,
         Some("netft") => config.devices.sensor.backend != Backend::Netft,
         Some("scanner-files") => config.devices.scanner.backend != Backend::Files,
         _ => false,

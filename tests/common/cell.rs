@@ -136,13 +136,22 @@ pub fn cell_command(domain: &TestDomain, config: &str, args: &[&str]) -> (bool, 
 /// `sandcell run --config CONFIG` in `domain`, run to its end: (success, what it printed on
 /// stdout and stderr). Killed, and the test failed, if it still runs after `timeout`.
 pub fn run_to_end(domain: &TestDomain, config: &str, timeout: Duration) -> (bool, String) {
+    run_command_to_end(Command::new(env!("CARGO_BIN_EXE_sandcell")), domain, config, timeout)
+}
+
+/// Like [`run_to_end`], `sandcell` started by `command` (inside a network namespace, say).
+pub fn run_command_to_end(
+    mut command: Command,
+    domain: &TestDomain,
+    config: &str,
+    timeout: Duration,
+) -> (bool, String) {
     let out = std::env::temp_dir().join(format!(
         "sandcell-run-{}-{}.out",
         domain.name(),
         std::process::id()
     ));
     let file = std::fs::File::create(&out).unwrap();
-    let mut command = Command::new(env!("CARGO_BIN_EXE_sandcell"));
     command.args(["run", "--config", config]).stdin(Stdio::null());
     command.stdout(file.try_clone().unwrap()).stderr(file).envs(domain.env());
     let mut child = command.spawn().unwrap();

@@ -74,20 +74,28 @@ impl RawLink {
         Ok(Self { fd, interface: interface.to_owned() })
     }
 
+    /// The socket, for waiting on it beside other descriptors.
+    pub fn fd(&self) -> std::os::fd::BorrowedFd<'_> {
+        use std::os::fd::AsFd;
+        self.fd.as_fd()
+    }
+
     /// The interface's name.
     pub fn interface(&self) -> &str {
         &self.interface
     }
 
-    /// Sends one frame (from its Ethernet header on). On a link that is down the frame is
-    /// lost, as on a cut cable: not an error.
+    /// Sends one frame (from its Ethernet header on). On a link that is down (or going down)
+    /// the frame is lost, as on a cut cable: not an error.
     pub fn send(&self, frame: &[u8]) -> io::Result<()> {
         // SAFETY: the buffer is valid for its length.
         let sent =
             unsafe { libc::send(self.fd.as_raw_fd(), frame.as_ptr().cast(), frame.len(), 0) };
         if sent < 0 {
             let error = io::Error::last_os_error();
-            if link_down(&error) {
+            // A link that is down, or a device queue that is full (ENOBUFS while the link
+            // goes down): the frame is lost on the wire, as on a cut cable.
+            if link_down(&error) || error.raw_os_error() == Some(libc::ENOBUFS) {
                 return Ok(());
             }
             return Err(error);

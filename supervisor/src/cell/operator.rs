@@ -223,6 +223,14 @@ impl Cell {
         if backend == current {
             return Ok(format!("the {} is served by {} already", device.name(), backend.name()));
         }
+        if device == Device::Robot {
+            return Err((
+                ReplyCode::InvalidRequest,
+                "the robot is not swapped while the cell runs (its drives hold the part): stop \
+                 the cell, change devices.robot.backend and run it again"
+                    .to_owned(),
+            ));
+        }
         let hardware = match device {
             Device::Robot | Device::Io | Device::Belt => None,
             Device::Sensor => Some(Backend::Netft),

@@ -42,9 +42,13 @@ impl Devices {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct DeviceConfig {
-    /// `sim` (the simulator, served by the service whose role is `sim`), `netft` (sensor),
-    /// `files` (scanner).
+    /// `sim` (the simulator, served by the service whose role is `sim`), `ethercat` (robot),
+    /// `netft` (sensor), `files` (scanner).
     pub backend: Backend,
+    /// The robot's EtherCAT driver settings (`EthercatConfig`'s keys: the interface, the
+    /// cycle, the axes; its defaults for every key not given).
+    #[serde(default)]
+    pub ethercat: Option<toml::Table>,
     /// The sensor's Net F/T driver settings (`NetFtConfig`'s keys; its defaults if not given).
     #[serde(default)]
     pub netft: Option<toml::Table>,
@@ -64,7 +68,14 @@ pub struct DeviceConfig {
 impl DeviceConfig {
     /// A device served by the simulator, with no hardware settings.
     pub fn sim() -> Self {
-        Self { backend: Backend::Sim, netft: None, files: None, inputs: None, outputs: None }
+        Self {
+            backend: Backend::Sim,
+            ethercat: None,
+            netft: None,
+            files: None,
+            inputs: None,
+            outputs: None,
+        }
     }
 
     /// The I/O module's channel of every input and output (the config's, or the signals'
@@ -147,6 +158,8 @@ fn channels<'a>(
 pub enum DeviceSettings {
     /// Served by the simulator.
     Sim,
+    /// The EtherCAT driver's config, as TOML.
+    Ethercat(String),
     /// The Net F/T driver's config, as TOML.
     Netft(String),
     /// The scan folder.
@@ -159,6 +172,8 @@ pub enum DeviceSettings {
 pub enum Backend {
     /// The simulator.
     Sim,
+    /// Servo drives over EtherCAT (CiA 402, cyclic synchronous torque).
+    Ethercat,
     /// An ATI Net F/T sensor over UDP.
     Netft,
     /// Scans replayed from PCD/PLY files.
@@ -170,6 +185,7 @@ impl Backend {
     pub fn name(self) -> &'static str {
         match self {
             Self::Sim => "sim",
+            Self::Ethercat => "ethercat",
             Self::Netft => "netft",
             Self::Files => "files",
         }
@@ -179,6 +195,7 @@ impl Backend {
     pub fn driver(self) -> &'static str {
         match self {
             Self::Sim => "sim",
+            Self::Ethercat => "ethercat",
             Self::Netft => "netft",
             Self::Files => "scanner-files",
         }
@@ -186,6 +203,6 @@ impl Backend {
 
     /// The backend of this name.
     pub fn from_name(name: &str) -> Option<Self> {
-        [Self::Sim, Self::Netft, Self::Files].into_iter().find(|b| b.name() == name)
+        [Self::Sim, Self::Ethercat, Self::Netft, Self::Files].into_iter().find(|b| b.name() == name)
     }
 }

@@ -294,6 +294,7 @@ impl CellConfig {
         for (device, config) in self.devices.all() {
             let key = format!("devices.{device}.backend");
             let allowed: &[Backend] = match device {
+                "robot" => &[Backend::Sim, Backend::Ethercat],
                 "sensor" => &[Backend::Sim, Backend::Netft],
                 "scanner" => &[Backend::Sim, Backend::Files],
                 _ => &[Backend::Sim],
@@ -309,9 +310,11 @@ impl CellConfig {
                     ),
                 );
             }
-            for (backend, table) in
-                [(Backend::Netft, &config.netft), (Backend::Files, &config.files)]
-            {
+            for (backend, table) in [
+                (Backend::Ethercat, &config.ethercat),
+                (Backend::Netft, &config.netft),
+                (Backend::Files, &config.files),
+            ] {
                 if table.is_some() && !allowed.contains(&backend) {
                     return bad(
                         &format!("devices.{device}.{}", backend.name()),
@@ -361,11 +364,14 @@ impl CellConfig {
                     .to_owned(),
             );
         }
-        if self.devices.robot.backend == Backend::Sim {
+        if let Err((key, message)) = self.check_ethercat_robot() {
+            return bad(&key, message);
+        }
+        if self.service_with_role("sim").is_some() {
             let Some(object) = &self.batch.object_file else {
                 return bad(
                     "batch.object-file",
-                    "missing: the simulated robot needs the object it holds (for example \
+                    "missing: the simulator needs the object its robot holds (for example \
                      \"../objects/watch_box.toml\")"
                         .to_owned(),
                 );
@@ -378,9 +384,49 @@ impl CellConfig {
         Ok(())
     }
 
-    /// The settings of `device`'s `backend`, checked: the Net F/T driver's config (every key
-    /// of `NetFtConfig`), or the scanner's `folder` of scans (its manifest and every file it
-    /// lists).
+    /// A robot on EtherCAT: in lockstep only behind the simulator's emulated drives, and with
+    /// the simulator in the cell, it must serve its robot as those drives (its config's
+    /// `[ethercat] interface`), never over iceoryx2 beside the driver.
+    fn check_ethercat_robot(&self) -> Result<(), (String, String)> {
+        if self.devices.robot.backend != Backend::Ethercat {
+            return Ok(());
+        }
+        let Some(sim) = self.service_with_role("sim") else {
+            if self.clock == Clock::Lockstep {
+                return Err((
+                    "clock".to_owned(),
+                    "\"lockstep\" with EtherCAT drives: real drives run in real time, so the \
+                     cell must too (only the simulator's emulated drives step in lockstep); \
+                     set clock = \"realtime\""
+                        .to_owned(),
+                ));
+            }
+            return Ok(());
+        };
+        let service = &self.services[sim];
+        let interface = match &service.config {
+            Some(file) => sandcell_sim::config::SimConfig::load(&self.resolve(file))
+                .map(|c| c.ethercat.interface)
+                .map_err(|e| (format!("services.{sim}.config"), e.to_string()))?,
+            None => String::new(),
+        };
+        if interface.is_empty() {
+            return Err((
+                "devices.robot.backend".to_owned(),
+                format!(
+                    "\"ethercat\" beside the simulator: the simulator must serve its robot as \
+                     EtherCAT drives for the driver to drive; set [ethercat] interface (the \
+                     drives' end of the link) in its config (services.{sim}.config), or use \
+                     backend = \"sim\""
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The settings of `device`'s `backend`, checked: the EtherCAT driver's config (every key
+    /// of `EthercatConfig`), the Net F/T driver's (every key of `NetFtConfig`), or the
+    /// scanner's `folder` of scans (its manifest and every file it lists).
     pub fn device_settings(
         &self,
         device: &str,
@@ -388,6 +434,16 @@ impl CellConfig {
         backend: Backend,
     ) -> Result<DeviceSettings, String> {
         match backend {
+            Backend::Ethercat => {
+                let table = config.ethercat.clone().unwrap_or_default();
+                let text = toml::to_string(&table).map_err(|e| e.to_string())?;
+                sandcell_ethercat::driver::EthercatConfig::parse(
+                    &text,
+                    &format!("devices.{device}.ethercat"),
+                )
+                .map(|_| DeviceSettings::Ethercat(text))
+                .map_err(|e| e.to_string())
+            }
             Backend::Netft => {
                 let table = config.netft.clone().unwrap_or_default();
                 let text = toml::to_string(&table).map_err(|e| e.to_string())?;
@@ -529,9 +585,9 @@ impl CellConfig {
                         .map(drop)
                         .map_err(|e| format!("{}: {e}", path.display()))
                     }),
-                Some(driver @ ("netft" | "scanner-files")) => Err(format!(
-                    "the {driver} driver takes its settings from its device (devices.sensor.netft, \
-                     devices.scanner.files)"
+                Some(driver @ ("netft" | "ethercat" | "scanner-files")) => Err(format!(
+                    "the {driver} driver takes its settings from its device (devices.robot.ethercat, \
+                     devices.sensor.netft, devices.scanner.files)"
                 )),
                 Some(other) => Err(format!("the {other} service has no config file")),
                 None => std::fs::metadata(&path)
@@ -713,6 +769,44 @@ mod tests {
         }
         let negative = format!("{}\n[machine]\ngripper-timeout-ms = -5\n", minimal());
         assert!(check(&negative).unwrap_err().contains("gripper-timeout-ms"));
+    }
+
+    #[test]
+    fn a_robot_on_ethercat_needs_its_settings_and_the_simulators_drives_or_the_real_clock() {
+        let robot = |table: &str| {
+            minimal().replacen(
+                "[devices.robot]\nbackend = \"sim\"",
+                &format!("[devices.robot]\nbackend = \"ethercat\"\nethercat = {{ {table} }}"),
+                1,
+            ) + "\n[services.robot]\nbuiltin = \"ethercat\"\n"
+        };
+        // Beside the simulator: only if it serves its robot as EtherCAT drives.
+        let error = check(&robot("interface = \"ecm0\"")).unwrap_err();
+        assert!(
+            error.contains("devices.robot.backend") && error.contains("[ethercat] interface"),
+            "{error}"
+        );
+        let drives =
+            std::env::temp_dir().join(format!("sandcell-drives-{}.toml", std::process::id()));
+        std::fs::write(&drives, "[ethercat]\ninterface = \"ecd0\"\n").unwrap();
+        let beside = robot("interface = \"ecm0\"").replacen(
+            "[services.sim]\nbuiltin = \"sim\"",
+            &format!(
+                "[services.sim]\nbuiltin = \"sim\"\nconfig = {:?}",
+                drives.display().to_string()
+            ),
+            1,
+        );
+        let config = check(&beside).unwrap();
+        let settings =
+            config.device_settings("robot", &config.devices.robot, Backend::Ethercat).unwrap();
+        assert!(matches!(settings, DeviceSettings::Ethercat(text) if text.contains("ecm0")));
+        let _ = std::fs::remove_file(&drives);
+        // The driver's own settings, checked naming the key.
+        let error = check(&robot("")).unwrap_err();
+        assert!(error.contains("devices.robot.ethercat") && error.contains("interface"), "{error}");
+        let error = check(&robot("interface = \"ecm0\", cycle-us = 5")).unwrap_err();
+        assert!(error.contains("cycle-us"), "{error}");
     }
 
     #[test]

@@ -6,9 +6,10 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use ethercrab::error::{Error as CrabError, MailboxError};
-use ethercrab::std::{ethercat_now, tx_rx_task};
+use ethercrab::std::ethercat_now;
 use ethercrab::{
-    MainDevice, MainDeviceConfig, PduStorage, SubDeviceGroup, Timeouts, subdevice_group,
+    MainDevice, MainDeviceConfig, PduRx, PduStorage, PduTx, SubDeviceGroup, Timeouts,
+    subdevice_group,
 };
 use thiserror::Error;
 
@@ -16,6 +17,7 @@ use super::axis::{INPUT_BYTES, Inputs, OUTPUT_BYTES, Outputs, RX_MAPPING, TX_MAP
 use super::config::EthercatConfig;
 use crate::cia402::{MODE_CST, index as obj};
 use crate::emulator::sii::Identity;
+use crate::link::{LinkError, RawLink};
 
 /// SubDevices a segment may have.
 const MAX_SUBDEVICES: usize = 16;
@@ -169,7 +171,7 @@ impl Main {
             // A frame not back within this is lost (a cut cable, a segment that stopped); the
             // cycle's own lateness is counted by the driver, not here. No retries: in lockstep
             // a frame sent twice would step the plant twice.
-            pdu: Duration::from_millis(100),
+            pdu: Duration::from_millis(config.frame_timeout_ms),
             ..Timeouts::default()
         };
         let dc_iterations = if config.distributed_clocks { 1000 } else { 0 };
@@ -178,17 +180,123 @@ impl Main {
             ..MainDeviceConfig::default()
         };
         let maindevice = Arc::new(MainDevice::new(pdu_loop, timeouts, main_config));
-        let task = tx_rx_task(&config.interface, tx, rx)
-            .map_err(|source| StartError::Socket { interface: config.interface.clone(), source })?;
+        let socket = |source| StartError::Socket { interface: config.interface.clone(), source };
+        let link = RawLink::open(&config.interface).map_err(|e| match e {
+            LinkError::NoInterface(name) => StartError::NoInterface(name),
+            LinkError::Socket { source, .. } => socket(source),
+        })?;
+        let wake = Wake::new().map_err(socket)?;
         std::thread::Builder::new()
             .name("ethercat-txrx".into())
-            .spawn(move || {
-                if let Err(error) = futures_lite::future::block_on(task) {
-                    tracing::error!(?error, "the EtherCAT TX/RX task ended");
-                }
-            })
-            .map_err(|source| StartError::Socket { interface: config.interface.clone(), source })?;
+            .spawn(move || move_frames(&link, &wake, tx, rx))
+            .map_err(socket)?;
         Ok(Self { maindevice })
+    }
+}
+
+/// Wakes the TX/RX thread when ethercrab has a frame to send: an eventfd it waits on beside
+/// the socket.
+struct Wake(std::os::fd::OwnedFd);
+
+impl Wake {
+    fn new() -> std::io::Result<Self> {
+        use std::os::fd::FromRawFd;
+        // SAFETY: plain syscall; the descriptor is owned below.
+        let fd = unsafe { libc::eventfd(0, libc::EFD_NONBLOCK | libc::EFD_CLOEXEC) };
+        if fd < 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        // SAFETY: a fresh descriptor of this process.
+        Ok(Self(unsafe { std::os::fd::OwnedFd::from_raw_fd(fd) }))
+    }
+
+    fn raw(&self) -> libc::c_int {
+        use std::os::fd::AsRawFd;
+        self.0.as_raw_fd()
+    }
+
+    /// Clears the wake-ups so far.
+    fn clear(&self) {
+        let mut count = [0u8; 8];
+        // SAFETY: an 8-byte buffer for an eventfd read; EAGAIN when none is pending.
+        unsafe { libc::read(self.raw(), count.as_mut_ptr().cast(), count.len()) };
+    }
+}
+
+/// The waker ethercrab calls: writes the eventfd.
+struct Waking(libc::c_int);
+
+impl std::task::Wake for Waking {
+    fn wake(self: Arc<Self>) {
+        self.wake_by_ref();
+    }
+
+    fn wake_by_ref(self: &Arc<Self>) {
+        let one = 1u64.to_ne_bytes();
+        // SAFETY: an 8-byte write to an eventfd the TX/RX thread keeps open for the process's
+        // life (it never ends while ethercrab runs).
+        unsafe { libc::write(self.0, one.as_ptr().cast(), one.len()) };
+    }
+}
+
+/// The TX/RX thread: sends every frame ethercrab queues and hands every frame that comes back
+/// to it, on the segment's raw link. A link that is down loses the frames it would carry (the
+/// exchange that sent them times out), as a cut cable does, and the thread goes on: once the
+/// link is back, so are the exchanges.
+fn move_frames(link: &RawLink, wake: &Wake, mut tx: PduTx<'static>, mut rx: PduRx<'static>) {
+    use std::os::fd::AsRawFd;
+    let waker = std::task::Waker::from(Arc::new(Waking(wake.raw())));
+    let mut buffer = vec![0u8; 2048];
+    let mut failed_sends = 0u64;
+    while !tx.should_exit() {
+        // Registered again every time: a wake-up takes the waker.
+        tx.replace_waker(&waker);
+        while let Some(frame) = tx.next_sendable_frame() {
+            let sent = frame.send_blocking(|data| match link.send(data) {
+                Ok(()) => Ok(data.len()),
+                Err(error) => {
+                    // Counted as lost, not sent again: in lockstep a frame sent twice would
+                    // step the plant twice.
+                    failed_sends += 1;
+                    if failed_sends == 1 || failed_sends.is_power_of_two() {
+                        tracing::warn!(%error, failed_sends, "an EtherCAT frame could not be sent");
+                    }
+                    Ok(data.len())
+                }
+            });
+            if let Err(error) = sent {
+                tracing::debug!(?error, "frame not sent");
+            }
+        }
+        let mut fds = [
+            libc::pollfd { fd: link.fd().as_raw_fd(), events: libc::POLLIN, revents: 0 },
+            libc::pollfd { fd: wake.raw(), events: libc::POLLIN, revents: 0 },
+        ];
+        // SAFETY: two valid pollfds for the duration of the call.
+        let ready = unsafe { libc::poll(fds.as_mut_ptr(), 2, 10) };
+        if ready <= 0 {
+            continue;
+        }
+        if fds[1].revents != 0 {
+            wake.clear();
+        }
+        if fds[0].revents != 0 {
+            loop {
+                match link.receive(&mut buffer, Duration::ZERO) {
+                    Ok(Some(len)) => {
+                        if let Err(error) = rx.receive_frame(&buffer[..len]) {
+                            tracing::debug!(?error, "a frame that is not a reply was ignored");
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(error) => {
+                        tracing::warn!(%error, "receiving EtherCAT frames");
+                        std::thread::sleep(Duration::from_millis(1));
+                        break;
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -196,11 +304,32 @@ type PreOpGroup =
     SubDeviceGroup<MAX_SUBDEVICES, PDI_LEN, ethercrab::DefaultLock, subdevice_group::PreOp>;
 type OpGroup = SubDeviceGroup<MAX_SUBDEVICES, PDI_LEN, ethercrab::DefaultLock, subdevice_group::Op>;
 
-fn scan_group(main: &Main, interface: &str) -> Result<PreOpGroup, StartError> {
-    futures_lite::future::block_on(
-        main.maindevice.init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercat_now),
-    )
-    .map_err(|e| StartError::Scan { interface: interface.to_owned(), error: describe(&e) })
+/// Scans the segment; a segment that does not answer is scanned again until `wait` is over
+/// (drives that power up after the cell PC, a simulator starting beside the driver).
+fn scan_group(main: &Main, interface: &str, wait: Duration) -> Result<PreOpGroup, StartError> {
+    let deadline = std::time::Instant::now() + wait;
+    let mut said = false;
+    loop {
+        let scanned = futures_lite::future::block_on(
+            main.maindevice.init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercat_now),
+        );
+        match scanned {
+            Ok(group) => return Ok(group),
+            Err(error) if std::time::Instant::now() < deadline => {
+                if !said {
+                    tracing::info!(interface, error = %describe(&error), "the segment does not answer yet: scanning again");
+                    said = true;
+                }
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            Err(error) => {
+                return Err(StartError::Scan {
+                    interface: interface.to_owned(),
+                    error: describe(&error),
+                });
+            }
+        }
+    }
 }
 
 /// Runs one of ethercrab's futures to its end on this thread.
@@ -220,7 +349,7 @@ fn describe(error: &CrabError) -> String {
 /// scan takes them to PRE-OP.
 pub fn scan(config: &EthercatConfig) -> Result<Vec<Found>, StartError> {
     let main = Main::open(config)?;
-    let group = scan_group(&main, &config.interface)?;
+    let group = scan_group(&main, &config.interface, Duration::ZERO)?;
     let md = &main.maindevice;
     let mut found = Vec::new();
     for (position, sub) in group.iter(md).enumerate() {
@@ -285,11 +414,12 @@ pub struct Exchanged {
 }
 
 impl Bus {
-    /// Starts the segment: scans it, checks every axis's SubDevice, configures the drives in
-    /// PRE-OP and brings the segment to OP.
+    /// Starts the segment: scans it (for `start-timeout-ms` until it answers), checks every
+    /// axis's SubDevice, configures the drives in PRE-OP and brings the segment to OP.
     pub fn start(config: &EthercatConfig) -> Result<Self, StartError> {
         let main = Main::open(config)?;
-        let group = scan_group(&main, &config.interface)?;
+        let wait = Duration::from_millis(config.start_timeout_ms);
+        let group = scan_group(&main, &config.interface, wait)?;
         let md = &main.maindevice;
         let devices: Vec<_> = group.iter(md).collect();
         let mut order = Vec::with_capacity(config.axes.len());

@@ -24,6 +24,12 @@ pub struct EthercatConfig {
     /// The drives' sync manager watchdog: no process data for this long turns their torque
     /// off, ms.
     pub sm_watchdog_ms: u64,
+    /// A frame not back within this is lost (a cut cable, a segment that stopped), ms. In
+    /// lockstep at least 2000: there a slow simulator is not a lost frame.
+    pub frame_timeout_ms: u64,
+    /// How long the start-up waits for the segment to answer (drives that power up after the
+    /// cell PC), ms.
+    pub start_timeout_ms: u64,
     /// One axis per drive, in joint order (x, y, θ1, θ2).
     pub axes: Vec<AxisConfig>,
 }
@@ -75,6 +81,8 @@ impl Default for EthercatConfig {
             distributed_clocks: true,
             command_timeout_ms: 3,
             sm_watchdog_ms: 10,
+            frame_timeout_ms: 100,
+            start_timeout_ms: 10_000,
             axes,
         }
     }
@@ -133,8 +141,11 @@ impl EthercatConfig {
         if !(125..=10_000).contains(&self.cycle_us) {
             return Err(format!("cycle-us = {}: give 125..=10000", self.cycle_us));
         }
-        if self.command_timeout_ms == 0 || self.sm_watchdog_ms == 0 {
-            return Err("command-timeout-ms and sm-watchdog-ms must be at least 1".to_owned());
+        if self.command_timeout_ms == 0 || self.sm_watchdog_ms == 0 || self.frame_timeout_ms == 0 {
+            return Err(
+                "command-timeout-ms, sm-watchdog-ms and frame-timeout-ms must be at least 1"
+                    .to_owned(),
+            );
         }
         for (i, axis) in self.axes.iter().enumerate() {
             match (axis.position, axis.alias) {

@@ -66,16 +66,22 @@ impl EthercatArgs {
             config.interface = interface.clone();
         }
         config.validate().map_err(|message| anyhow::anyhow!("ethercat config: {message}"))?;
-        if self.clock == ClockMode::Lockstep && !config.distributed_clocks {
-            anyhow::bail!(
-                "ethercat config: lockstep needs distributed-clocks = true (the state's cell time \
-                 is the drives' reference clock)"
-            );
+        if self.clock == ClockMode::Lockstep {
+            if !config.distributed_clocks {
+                anyhow::bail!(
+                    "ethercat config: lockstep needs distributed-clocks = true (the state's cell \
+                     time is the drives' reference clock)"
+                );
+            }
+            config.frame_timeout_ms = config.frame_timeout_ms.max(LOCKSTEP_FRAME_TIMEOUT_MS);
         }
         Ok(config)
     }
 }
 
+/// The shortest frame timeout in lockstep, ms: a frame there waits on the simulator, whose
+/// host may stall it; only one that stays away this long is lost.
+const LOCKSTEP_FRAME_TIMEOUT_MS: u64 = 2000;
 /// How often `robot/status` is published while nothing changes, ns.
 const STATUS_PERIOD_NS: u64 = 100_000_000;
 /// Exchanges that hold the drives on their brakes on the way out.
@@ -301,6 +307,13 @@ impl Driver {
                         }
                         self.cycle.release();
                     }
+                    // One release waits at a time: an earlier one (its caller gave up waiting
+                    // and asked again) is answered now, so that requests are not held on to.
+                    let superseded = ReplyStatus::error(
+                        ReplyCode::Failed,
+                        "not released yet: a newer release request takes its place",
+                    );
+                    self.answer_releases(superseded)?;
                     self.releasing.push(request);
                     continue;
                 }
@@ -366,7 +379,7 @@ impl Driver {
         for _ in 0..EXIT_CYCLES {
             let outputs = self.cycle.outputs();
             if let Err(error) = bus.exchange(&outputs) {
-                tracing::warn!(%error, "the drives could not be told to hold on the way out");
+                tracing::info!(%error, "the segment did not answer on the way out (stopped already?)");
                 break;
             }
             std::thread::sleep(Duration::from_nanos(self.cycle_ns));
