@@ -685,7 +685,7 @@ fn the_driver_drives_the_simulators_drives_in_lockstep_as_the_simulator_drives_i
 }
 
 #[test]
-fn the_quick_batch_with_the_robot_on_ethercat_sands_every_face_in_lockstep() {
+fn the_quick_batch_with_the_robot_on_ethercat_sands_every_face_in_lockstep_through_a_cut_link() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     if !root_user() {
         println!("not root: no network namespace of the test's own, nothing checked");
@@ -711,12 +711,23 @@ fn the_quick_batch_with_the_robot_on_ethercat_sands_every_face_in_lockstep() {
         assert!(text.contains(&format!("{sim:?}")), "the quick cell names its simulator's config");
         text + "\n[services.ethercat]\nbuiltin = \"ethercat\"\n"
     });
+    // The cable cut for 50 ms while the third face is sanded: the driver loses its frames,
+    // stops the drives, and the face is sanded again once the supervisor releases them. θ1's
+    // drive faults (over-current) while the sixth is sanded: stopped, named, reset.
+    let done = Arc::new(AtomicBool::new(false));
+    let watcher = {
+        let (done, cell, env) = (done.clone(), domain.domain().clone(), domain.env());
+        let (ns, end) = (ns.name.clone(), ns.main_end.clone());
+        std::thread::spawn(move || cut_and_fault_while_sanding(&cell, &env, &ns, &end, &done))
+    };
     let (ok, out) = common::cell::run_command_to_end(
         ns.command(env!("CARGO_BIN_EXE_sandcell")),
         &domain,
         &dir.config(),
         Duration::from_secs(900),
     );
+    done.store(true, Ordering::Relaxed);
+    let (lost_frames, named) = watcher.join().unwrap();
     if !ok {
         let log = |name: &str| {
             let text = std::fs::read_to_string(dir.0.join(format!("state/logs/{name}.log")))
@@ -727,5 +738,79 @@ fn the_quick_batch_with_the_robot_on_ethercat_sands_every_face_in_lockstep() {
         panic!("{out}\n--- ethercat.log\n{}\n--- sim.log\n{}", log("ethercat"), log("sim"));
     }
     dir.assert_watch_box_batch_done();
+    assert!(lost_frames > 0, "the cut cost frames (robot/status)");
+    let named = named.expect("robot/status named the drive fault");
+    assert!(named.contains("axis 2 (θ1)") && named.contains("0x2310"), "{named}");
+    let stops: Vec<String> = dir
+        .journal()
+        .into_iter()
+        .filter_map(|r| match r {
+            sandcell_supervisor::journal::Record::Incident { what, .. } => Some(what),
+            _ => None,
+        })
+        .filter(|what| what.contains("drives braked"))
+        .collect();
+    assert!(!stops.is_empty(), "the lost frames stopped the drives, a safe stop");
+    assert!(stops.len() >= 2, "the cut and the drive fault each stopped the drives: {stops:?}");
+    println!("while sanding: {lost_frames} frames lost; {named}; recovered: {stops:?}");
     assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
+}
+
+/// Takes `end` down for 50 ms once the cell of `domain` sands its third face, and drills an
+/// over-current on θ1's drive once it sands its sixth; until `done`: the most frames
+/// `robot/status` reported lost, and the first fault it named with 0x2310.
+fn cut_and_fault_while_sanding(
+    domain: &sandcell_ipc::Domain,
+    env: &[(&'static str, String)],
+    ns: &str,
+    end: &str,
+    done: &AtomicBool,
+) -> (u64, Option<String>) {
+    use sandcell_ipc::msg::JobState;
+    use sandcell_ipc::services::CELL_STATE;
+    let node = create_node("link-cutter", domain).unwrap();
+    let states = CELL_STATE.receiver(&node, 16).unwrap();
+    let statuses = ROBOT_STATUS.receiver(&node, 16).unwrap();
+    let (mut cut, mut faulted, mut lost, mut named) = (false, false, 0, None);
+    while !done.load(Ordering::Relaxed) {
+        let sanding = states.latest().unwrap().filter(|s| s.state == JobState::Sanding.code());
+        if let Some(state) = sanding
+            && !cut
+            && state.face_position >= 2
+        {
+            let link = |up: &str| {
+                let status = std::process::Command::new("ip")
+                    .args(["-n", ns, "link", "set", end, up])
+                    .status()
+                    .unwrap();
+                assert!(status.success(), "ip link set {end} {up}");
+            };
+            link("down");
+            std::thread::sleep(Duration::from_millis(50));
+            link("up");
+            cut = true;
+        }
+        if let Some(state) = sanding
+            && cut
+            && !faulted
+            && state.face_position >= 5
+        {
+            let out = std::process::Command::new(env!("CARGO_BIN_EXE_sandcell"))
+                .args(["probe", "drill", "drive-fault", "--axis", "2"])
+                .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
+                .output()
+                .unwrap();
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+            faulted = true;
+        }
+        while let Some(status) = statuses.receive().unwrap() {
+            let status = status.payload();
+            lost = lost.max(status.lost_frames);
+            if named.is_none() && status.fault.as_str().contains("0x2310") {
+                named = Some(status.fault.as_str().to_owned());
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    (lost, named)
 }

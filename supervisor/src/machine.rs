@@ -468,6 +468,11 @@ pub fn recovery(state: State, role: Role) -> Recovery {
     match role {
         Role::Controller if face => SafeStopThen(State::Transition),
         Role::Controller if robot_moves(state) => SafeStopThen(state),
+        // The drives' process lost in a face: the robot stands where it braked (on the belt,
+        // say) and the face is done again from its transition, which leaves the belt first. A
+        // simulator that restarted is at power-on: the transition finds the part gone and the
+        // job goes back to homing.
+        Role::Robot if face => SafeStopThen(State::Transition),
         Role::Robot if is_working(state) && state != State::ObjectDone => {
             SafeStopThen(State::Homing)
         }
@@ -745,7 +750,8 @@ mod tests {
         }
         assert_eq!(recovery(Sanding, Role::Controller), SafeStopThen(Transition));
         assert_eq!(recovery(Inspecting, Role::Controller), SafeStopThen(Inspecting));
-        assert_eq!(recovery(Sanding, Role::Robot), SafeStopThen(Homing));
+        assert_eq!(recovery(Sanding, Role::Robot), SafeStopThen(Transition));
+        assert_eq!(recovery(Scanning, Role::Robot), SafeStopThen(Homing));
         assert_eq!(recovery(Approach, Role::Sensor), SafeStopThen(Transition));
         assert_eq!(recovery(Transition, Role::Sensor), Continue);
         assert_eq!(recovery(Scanning, Role::Scanner), Retry);

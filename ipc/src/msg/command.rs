@@ -530,6 +530,9 @@ wire_enum! {
         /// The gripper cylinder: `value` 1 jams it (it stays where it is, its end-position
         /// sensors with it), 0 frees it.
         JamGripper = 5 => "jam_gripper",
+        /// A servo drive faults with error code `value` (not 0), the axis `input` (0: x,
+        /// 1: y, 2: θ1, 3: θ2): only when the simulator serves its robot as EtherCAT drives.
+        DriveFault = 6 => "drive_fault",
     }
 }
 

@@ -151,6 +151,8 @@ pub struct Devices {
     frequency_hz: f64,
     fault: Option<u32>,
     drills: Vec<Drill>,
+    /// Drive faults drilled and not yet taken by the drives: (axis, error code).
+    drive_faults: Vec<(usize, u16)>,
     tick: u64,
 }
 
@@ -164,6 +166,7 @@ impl Devices {
             gripper_closing: false,
             gripper: Stroke(0.0),
             gripper_jammed: false,
+            drive_faults: Vec::new(),
             plate: Stroke(0.0),
             dock_part: false,
             fresh: false,
@@ -257,6 +260,12 @@ impl Devices {
         self.params.back_plate_stroke_m * (1.0 - self.plate.0)
     }
 
+    /// The drive faults drilled since the last call: (axis, error code), for the emulated
+    /// drives.
+    pub fn take_drive_faults(&mut self) -> Vec<(usize, u16)> {
+        std::mem::take(&mut self.drive_faults)
+    }
+
     /// True while the gripper holds a part.
     pub fn holding(&self) -> bool {
         self.held
@@ -331,6 +340,15 @@ impl Devices {
             SimOp::Feeder | SimOp::JamGripper if request.value > 1 => {
                 return Err(format!("{op} value {}: give 0 or 1", request.value));
             }
+            SimOp::DriveFault
+                if request.input > 3 || request.value == 0 || request.value > 0xFFFF =>
+            {
+                return Err(format!(
+                    "drive fault on axis {} with code {:#x}: give an axis 0..=3 (x, y, θ1, θ2) \
+                     and an error code 0x0001..=0xFFFF",
+                    request.input, request.value
+                ));
+            }
             _ => {}
         }
         self.drills.push(Drill { request: *request, due: None });
@@ -370,6 +388,9 @@ impl Devices {
                 }
             }
             Some(SimOp::JamGripper) => self.gripper_jammed = request.value == 1,
+            Some(SimOp::DriveFault) => {
+                self.drive_faults.push((request.input as usize, request.value as u16));
+            }
             None => {}
         }
         tracing::info!(

@@ -6,7 +6,8 @@
 //! in operation enabled (cyclic synchronous torque); otherwise the brake holds it. The brake
 //! opens when the drives enable, unless the safety circuit's emergency-stop chain is open:
 //! then, and whenever safe torque off cuts in while they are powered, the drives fault with
-//! [`error_code::SAFE_TORQUE_OFF`].
+//! [`error_code::SAFE_TORQUE_OFF`]. A drilled drive fault (`SimOp::DriveFault`) faults its
+//! drive at the tick the drill fires.
 
 use sandcell_ethercat::cia402::error_code;
 use sandcell_ethercat::emulator::Drive;
@@ -45,6 +46,12 @@ impl DriveCoupling {
         }
         world.apply_command(&command);
         world.step();
+        // A drive fault drilled during the tick: the drive faults at its next cycle.
+        for (axis, code) in world.take_drive_faults() {
+            if let Some(drive) = drives.get_mut(axis) {
+                drive.raise_fault(code);
+            }
+        }
         if self.enabled && world.brake_cause() == Some(BrakeCause::SafeTorqueOff) {
             for drive in drives.iter_mut() {
                 drive.raise_fault(error_code::SAFE_TORQUE_OFF);

@@ -12,7 +12,7 @@ use sandcell_cell::Belt;
 use sandcell_cell::{head_origin, world_from_object};
 use sandcell_ipc::msg::{
     BeltRequest, BeltState, CommandMode, IoInput, IoRequest, IoState, JointCommand, JointState,
-    Point, SimRequest, WrenchSample, drive_flags, sensor_flags,
+    Point, SimOp, SimRequest, WrenchSample, drive_flags, sensor_flags,
 };
 
 use crate::coat::Coat;
@@ -305,7 +305,19 @@ impl World {
 
     /// Arms a drill (the surroundings: air, emergency stop, door, feeder, faults).
     pub fn drill(&mut self, request: &SimRequest) -> Result<(), String> {
+        if SimOp::from_code(request.op) == Some(SimOp::DriveFault)
+            && self.config.ethercat.interface.is_empty()
+        {
+            return Err("the robot is served over iceoryx2, not as EtherCAT drives: a drive \
+                        fault is a drill of the emulated drives (`--ethercat IF`)"
+                .to_owned());
+        }
         self.devices.drill(request)
+    }
+
+    /// The drive faults drilled since the last call: (axis, error code).
+    pub fn take_drive_faults(&mut self) -> Vec<(usize, u16)> {
+        self.devices.take_drive_faults()
     }
 
     /// True while the gripper holds the object.

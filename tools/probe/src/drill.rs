@@ -1,7 +1,7 @@
 //! `sandcell probe drill`: tells the simulator to do what a real cell's surroundings do to it
 //! (an emergency stop, the guard door, the air, the feeder, a converter fault, a jammed gripper,
-//! a failed sensor, the panel's buttons), now or at a moment the robot's motion picks: for
-//! tests, for commissioning the job's reactions, for training operators.
+//! a failed sensor, a drive fault, the panel's buttons), now or at a moment the robot's motion
+//! picks: for tests, for commissioning the job's reactions, for training operators.
 
 use std::time::Duration;
 
@@ -46,6 +46,9 @@ pub enum Drill {
     GripperSensorOff,
     /// The gripper's closed sensor reads the cylinder again.
     GripperSensorBack,
+    /// A servo drive faults (axis `--axis`, error code `--code`, 0x2310 over-current by
+    /// default): the simulator's EtherCAT drives only.
+    DriveFault,
 }
 
 /// When.
@@ -73,9 +76,21 @@ pub struct DrillArgs {
     /// Cell time after `--when`, ms.
     #[arg(long, default_value_t = 0)]
     pub after_ms: u32,
-    /// The converter's fault code for `belt-fault`.
-    #[arg(long, default_value_t = 7)]
-    pub code: u32,
+    /// The fault code: the converter's for `belt-fault` (7 if not given), the drive's error
+    /// code for `drive-fault` (0x2310 if not given; decimal or 0x-prefixed hexadecimal).
+    #[arg(long, value_parser = parse_code)]
+    pub code: Option<u32>,
+    /// The axis of `drive-fault`: 0 x, 1 y, 2 θ1, 3 θ2.
+    #[arg(long, default_value_t = 0)]
+    pub axis: u32,
+}
+
+fn parse_code(text: &str) -> Result<u32, String> {
+    let parsed = match text.strip_prefix("0x").or_else(|| text.strip_prefix("0X")) {
+        Some(hex) => u32::from_str_radix(hex, 16),
+        None => text.parse(),
+    };
+    parsed.map_err(|e| format!("{text:?}: {e} (give a number, decimal or 0x…)"))
 }
 
 impl DrillArgs {
@@ -90,13 +105,14 @@ impl DrillArgs {
             Drill::AirBack => (SimOp::ReleaseInput, Some(IoInput::AirOk), 0),
             Drill::PressReset => (SimOp::PressButton, Some(IoInput::Reset), 300),
             Drill::PressStart => (SimOp::PressButton, Some(IoInput::CycleStart), 300),
-            Drill::BeltFault => (SimOp::BeltFault, None, self.code),
+            Drill::BeltFault => (SimOp::BeltFault, None, self.code.unwrap_or(7)),
             Drill::FeederOff => (SimOp::Feeder, None, 0),
             Drill::FeederOn => (SimOp::Feeder, None, 1),
             Drill::GripperJam => (SimOp::JamGripper, None, 1),
             Drill::GripperFree => (SimOp::JamGripper, None, 0),
             Drill::GripperSensorOff => (SimOp::HoldInput, Some(IoInput::GripperClosed), 0),
             Drill::GripperSensorBack => (SimOp::ReleaseInput, Some(IoInput::GripperClosed), 0),
+            Drill::DriveFault => (SimOp::DriveFault, None, self.code.unwrap_or(0x2310)),
         };
         let trigger = match self.when {
             When::Now => SimTrigger::Now,
@@ -107,8 +123,12 @@ impl DrillArgs {
         SimRequest {
             request_id,
             op: op.code(),
-            // The input a drill concerns; 0 for one that concerns none.
-            input: input.map_or(0, IoInput::code),
+            // The input a drill concerns (the axis of a drive fault); 0 for one that
+            // concerns none.
+            input: match self.drill {
+                Drill::DriveFault => self.axis,
+                _ => input.map_or(0, IoInput::code),
+            },
             value,
             trigger: trigger.code(),
             delay_ms: self.after_ms,

@@ -19,6 +19,9 @@ use crate::cia402::{MODE_CST, index as obj};
 use crate::emulator::sii::Identity;
 use crate::link::{LinkError, RawLink};
 
+/// A start-up frame (a scan, an SDO, a state change) not back within this is lost; the
+/// cycle's frames have the config's own `frame-timeout-ms`.
+const START_FRAME_TIMEOUT: Duration = Duration::from_millis(100);
 /// SubDevices a segment may have.
 const MAX_SUBDEVICES: usize = 16;
 /// Process data of the whole group, bytes.
@@ -171,7 +174,7 @@ impl Main {
             // A frame not back within this is lost (a cut cable, a segment that stopped); the
             // cycle's own lateness is counted by the driver, not here. No retries: in lockstep
             // a frame sent twice would step the plant twice.
-            pdu: Duration::from_millis(config.frame_timeout_ms),
+            pdu: Duration::from_millis(config.frame_timeout_ms).max(START_FRAME_TIMEOUT),
             ..Timeouts::default()
         };
         let dc_iterations = if config.distributed_clocks { 1000 } else { 0 };
@@ -383,6 +386,8 @@ pub struct Bus {
     order: Vec<usize>,
     /// The working counter an exchange must come back with.
     pub expected_wkc: u16,
+    /// An exchange not back within this is lost.
+    frame_timeout: Duration,
     /// The distributed clocks' reference: its system time less its local time, when the
     /// segment has one.
     dc_offset: Option<u64>,
@@ -520,7 +525,9 @@ impl Bus {
             }
             None => None,
         };
-        let bus = Self { main, group, order, expected_wkc: 3 * subdevices, dc_offset };
+        let frame_timeout = Duration::from_millis(config.frame_timeout_ms);
+        let bus =
+            Self { main, group, order, expected_wkc: 3 * subdevices, frame_timeout, dc_offset };
         // Every SubDevice's outputs: its controlword 0 (disable voltage), until the cycle runs.
         for at in 0..bus.group.len() {
             if let Ok(device) = bus.group.subdevice(&bus.main.maindevice, at) {
@@ -541,7 +548,16 @@ impl Bus {
                 out.pack(&mut raw[..OUTPUT_BYTES]);
             }
         }
-        let response = futures_lite::future::block_on(self.group.tx_rx_sync_system_time(md))
+        // The frame's own deadline: a lost frame costs a cycle or two, not the start-up's
+        // patience (a frame dropped here is released by ethercrab).
+        let deadline = std::time::Instant::now() + self.frame_timeout;
+        let exchange = async { Some(self.group.tx_rx_sync_system_time(md).await) };
+        let late = async {
+            async_io::Timer::at(deadline).await;
+            None
+        };
+        let response = futures_lite::future::block_on(futures_lite::future::or(exchange, late))
+            .ok_or_else(|| format!("no reply within {} ms", self.frame_timeout.as_millis()))?
             .map_err(|e| describe(&e))?;
         let reference_time_ns = match (response.extra, self.dc_offset) {
             (Some(system), Some(offset)) => Some(system.wrapping_sub(offset)),

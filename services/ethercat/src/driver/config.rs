@@ -24,8 +24,9 @@ pub struct EthercatConfig {
     /// The drives' sync manager watchdog: no process data for this long turns their torque
     /// off, ms.
     pub sm_watchdog_ms: u64,
-    /// A frame not back within this is lost (a cut cable, a segment that stopped), ms. In
-    /// lockstep at least 2000: there a slow simulator is not a lost frame.
+    /// A frame not back within this is lost (a cut cable, a segment that stopped), ms: two
+    /// cycles, so that a loss stops the drives within two cycles. In lockstep at least 500:
+    /// there a slow simulator is not a lost frame.
     pub frame_timeout_ms: u64,
     /// How long the start-up waits for the segment to answer (drives that power up after the
     /// cell PC), ms.
@@ -81,7 +82,7 @@ impl Default for EthercatConfig {
             distributed_clocks: true,
             command_timeout_ms: 3,
             sm_watchdog_ms: 10,
-            frame_timeout_ms: 100,
+            frame_timeout_ms: 2,
             start_timeout_ms: 10_000,
             axes,
         }

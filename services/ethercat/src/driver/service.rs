@@ -80,8 +80,9 @@ impl EthercatArgs {
 }
 
 /// The shortest frame timeout in lockstep, ms: a frame there waits on the simulator, whose
-/// host may stall it; only one that stays away this long is lost.
-const LOCKSTEP_FRAME_TIMEOUT_MS: u64 = 2000;
+/// host may stall it; only one that stays away this long is lost (well within the
+/// supervisor's heartbeat deadline, 1 s: the loop beats between exchanges).
+const LOCKSTEP_FRAME_TIMEOUT_MS: u64 = 500;
 /// How often `robot/status` is published while nothing changes, ns.
 const STATUS_PERIOD_NS: u64 = 100_000_000;
 /// Exchanges that hold the drives on their brakes on the way out.
