@@ -35,6 +35,18 @@ impl ClockMode {
     }
 }
 
+/// The mode of a name (a command line's `--clock`); the refusal names the choices.
+impl std::str::FromStr for ClockMode {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        [Self::Realtime, Self::Lockstep]
+            .into_iter()
+            .find(|mode| mode.name() == text)
+            .ok_or_else(|| format!("unknown clock {text:?}: use realtime or lockstep"))
+    }
+}
+
 /// The cell clock of one process.
 ///
 /// In realtime mode it reads `CLOCK_MONOTONIC`. In lockstep mode the simulator owns time: every
@@ -151,6 +163,15 @@ impl Ticker {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_clock_reads_back_from_its_name_and_another_name_is_refused() {
+        for mode in [ClockMode::Realtime, ClockMode::Lockstep] {
+            assert_eq!(mode.name().parse::<ClockMode>(), Ok(mode));
+        }
+        let error = "wall".parse::<ClockMode>().unwrap_err();
+        assert!(error.contains("realtime or lockstep"), "{error}");
+    }
 
     #[test]
     fn lockstep_clock_follows_observed_time_and_never_goes_back() {

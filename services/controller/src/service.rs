@@ -36,20 +36,12 @@ pub struct ControllerArgs {
     pub config: Option<PathBuf>,
     /// The clock: `realtime` (a joint state older than 3 ms of wall time stops the robot) or
     /// `lockstep` (the simulator waits for every command).
-    #[arg(long, default_value = "realtime", value_parser = parse_clock)]
+    #[arg(long, default_value = "realtime")]
     pub clock: ClockMode,
     /// Run under normal scheduling (by default the realtime clock asks for SCHED_FIFO and
     /// locked memory, and falls back with a warning when the system refuses).
     #[arg(long)]
     pub no_realtime: bool,
-}
-
-fn parse_clock(text: &str) -> Result<ClockMode, String> {
-    match text {
-        "realtime" => Ok(ClockMode::Realtime),
-        "lockstep" => Ok(ClockMode::Lockstep),
-        _ => Err(format!("unknown clock {text:?}: use realtime or lockstep")),
-    }
 }
 
 /// A controller config file cannot be used.

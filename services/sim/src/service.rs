@@ -49,7 +49,7 @@ pub struct SimArgs {
     #[arg(long)]
     pub part: Option<PathBuf>,
     /// The clock mode (overrides the config's `clock`).
-    #[arg(long, value_parser = parse_clock)]
+    #[arg(long)]
     pub clock: Option<ClockMode>,
     /// The seed (overrides the config's `seed`).
     #[arg(long)]
@@ -122,14 +122,6 @@ fn parse_device(text: &str) -> Result<SimDevice, String> {
         "io" => Ok(SimDevice::Io),
         "belt" => Ok(SimDevice::Belt),
         _ => Err(format!("unknown device {text:?}: use robot, sensor, scanner, io, belt")),
-    }
-}
-
-fn parse_clock(text: &str) -> Result<ClockMode, String> {
-    match text {
-        "realtime" => Ok(ClockMode::Realtime),
-        "lockstep" => Ok(ClockMode::Lockstep),
-        _ => Err(format!("unknown clock {text:?}: use realtime or lockstep")),
     }
 }
 

@@ -39,20 +39,12 @@ pub struct EthercatArgs {
     pub interface: Option<String>,
     /// The clock: `realtime` (the drives' cycle on wall time) or `lockstep` (every exchange
     /// waits for the command answering the one before: emulated drives only).
-    #[arg(long, default_value = "realtime", value_parser = parse_clock)]
+    #[arg(long, default_value = "realtime")]
     pub clock: ClockMode,
     /// Run under normal scheduling (by default the realtime clock asks for SCHED_FIFO and
     /// locked memory, and falls back with a warning when the system refuses).
     #[arg(long)]
     pub no_realtime: bool,
-}
-
-fn parse_clock(text: &str) -> Result<ClockMode, String> {
-    match text {
-        "realtime" => Ok(ClockMode::Realtime),
-        "lockstep" => Ok(ClockMode::Lockstep),
-        _ => Err(format!("unknown clock {text:?}: use realtime or lockstep")),
-    }
 }
 
 impl EthercatArgs {
