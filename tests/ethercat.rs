@@ -19,6 +19,11 @@
 //!   lockstep: released, a torque step on x moves it as the simulator's own robot over
 //!   iceoryx2 moves for the same commands, within an encoder count, and every state carries
 //!   the simulator's cell time.
+//! - The driver's process and the simulator's drives in realtime: the drives' cable cut for
+//!   50 ms stops them at the first lost frame, every lost frame counted, the drives' watchdog
+//!   cuts their torque, and the supervisor's release brings them back to operation enabled.
+//! - The quick batch with the robot on EtherCAT in lockstep, through a cut cable and a drive
+//!   fault.
 //!
 //! Needs root (namespaces, raw sockets), as CI has; elsewhere it says so and passes.
 
@@ -813,4 +818,192 @@ fn cut_and_fault_while_sanding(
         std::thread::sleep(Duration::from_millis(5));
     }
     (lost, named)
+}
+
+/// The driver's process and the simulator's drives, both in realtime at real-time priority,
+/// the drives held by a controller of the test (gravity compensation and damping at every
+/// state). The drives' end of the cable is cut for 50 ms: the driver's frames are lost and it
+/// stops the drives at the first lost frame; the drives, without process data for longer than
+/// their sync manager watchdog, turn their torque off (SAFE-OP, error 0x8130) and the driver
+/// counts the working counter they give back then; the supervisor's release brings them back
+/// to OP and operation enabled.
+///
+/// The host stalls processes for several ms now and then: the command timeout is widened to
+/// 50 ms (the test's controller is not a real-time thread), the frame timeout and the drives'
+/// watchdog are the cell's.
+#[test]
+fn in_realtime_the_driver_stops_at_a_cut_cable_the_drives_watchdog_cuts_torque_and_a_release_recovers()
+ {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    if !root_user() {
+        println!("not root: no network namespace of the test's own, nothing checked");
+        return;
+    }
+    let ns = Namespace::new("ecrt");
+    let domain = TestDomain::new("ecrtc");
+    let dir = TempFolder::new("ethercat-realtime");
+    let config = dir.0.join("ethercat.toml");
+    std::fs::write(&config, format!("interface = {:?}\ncommand-timeout-ms = 50\n", ns.main_end))
+        .unwrap();
+    let run = |args: &[&str]| {
+        let mut command = ns.command(env!("CARGO_BIN_EXE_sandcell"));
+        command.args(args).stdin(Stdio::null()).stdout(Stdio::null()).stderr(Stdio::inherit());
+        command.env("SANDCELL_LOG", "warn").envs(domain.env());
+        command.spawn().unwrap()
+    };
+    let node = create_node("ecrt-watch", domain.domain()).unwrap();
+    let beats = HEARTBEAT.receiver(&node, 64).unwrap();
+    let statuses = ROBOT_STATUS.receiver(&node, 64).unwrap();
+    let robot = ROBOT_COMMAND.client(&node).unwrap();
+    let mut drives = run(&["service", "sim", "--clock", "realtime", "--ethercat", &ns.drive_end]);
+    let pid = drives.id();
+    common::cell::wait_for("the simulator's drives", Duration::from_secs(30), || {
+        let mut ready = false;
+        while let Some(beat) = beats.receive().unwrap() {
+            let beat = beat.payload();
+            ready |= beat.pid == pid && beat.state() == Some(ServiceState::Ready);
+        }
+        ready
+    });
+    let mut driver = run(&["service", "ethercat", "--config", &config.display().to_string()]);
+    let done = Arc::new(AtomicBool::new(false));
+    let controller = {
+        let (done, cell) = (done.clone(), domain.domain().clone());
+        std::thread::spawn(move || hold_the_robot(&cell, &done))
+    };
+
+    // Every status seen, the newest last.
+    let mut seen: Vec<DriveStatus> = Vec::new();
+    // Waits until the newest status meets `meets`; on time-out the statuses since `from`.
+    let wait = |seen: &mut Vec<DriveStatus>,
+                what: &str,
+                from: usize,
+                meets: &dyn Fn(&DriveStatus) -> bool| {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            while let Some(status) = statuses.receive().unwrap() {
+                seen.push(*status.payload());
+            }
+            if seen.last().is_some_and(meets) {
+                return *seen.last().unwrap();
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{what}: not within 10 s; {} statuses, those since the step: {:#?}",
+                seen.len(),
+                &seen[from.min(seen.len())..]
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    };
+    let release = |id| {
+        let request = DeviceRequest { request_id: id, op: DeviceOp::Release.code(), arg: 0 };
+        let reply = robot.call(request, Duration::from_secs(10)).unwrap();
+        assert!(reply.status.is_ok(), "release: {}", reply.status.message.as_str());
+    };
+    let driving = |s: &DriveStatus| {
+        s.stopped == 0 && s.in_op == 0xF && s.statusword.iter().all(|w| w & 0x6F == 0x27)
+    };
+    wait(&mut seen, "the driver's robot/status", 0, &|_| true);
+    release(1);
+    wait(&mut seen, "the drives enabled", 0, &driving);
+    // A stop of the host's before the cut (a stall longer than the frame timeout) is released.
+    let mut id = 2;
+    let before = loop {
+        std::thread::sleep(Duration::from_millis(300));
+        let status = wait(&mut seen, "a status", 0, &|_| true);
+        if driving(&status) {
+            break status;
+        }
+        release(id);
+        id += 1;
+    };
+
+    ns.link(&ns.drive_end, false);
+    std::thread::sleep(Duration::from_millis(50));
+    ns.link(&ns.drive_end, true);
+    let cut = seen.len();
+    // The stop, then the drives' watchdog seen once the frames come back.
+    let tripped = wait(&mut seen, "the drives out of OP after the cut", cut, &|s| {
+        s.in_op != 0xF && s.wkc_errors > before.wkc_errors
+    });
+    let stop = seen[cut..].iter().find(|s| s.stopped == 1).copied().expect("a stop after the cut");
+    release(id);
+    wait(&mut seen, "the drives enabled again", cut, &driving);
+    // And they stay so.
+    std::thread::sleep(Duration::from_millis(300));
+    let after = wait(&mut seen, "a status", cut, &|_| true);
+    done.store(true, Ordering::Relaxed);
+    let held = controller.join().unwrap();
+    assert!(terminate(&mut driver).success(), "the driver stopped on SIGTERM");
+    assert!(terminate(&mut drives).success(), "the simulator stopped on SIGTERM");
+
+    let fault = stop.fault.as_str();
+    assert!(fault.contains("process-data frame was lost"), "stopped for the cut: {fault}");
+    // The stop is latched on the first bad exchange: the next one carries the quick stop.
+    let bad = |s: &DriveStatus| s.wkc_errors;
+    assert!(
+        bad(&stop) - bad(&before) <= 2 && stop.quick_stops == before.quick_stops + 1,
+        "stopped within two cycles of the first lost frame: {before:?} → {stop:?}"
+    );
+    assert!(tripped.lost_frames > before.lost_frames, "{tripped:?}");
+    assert!(
+        tripped.wkc_errors - before.wkc_errors >= tripped.lost_frames - before.lost_frames,
+        "every lost frame a working-counter error: {tripped:?}"
+    );
+    for axis in 0..4 {
+        assert_eq!(tripped.in_op & (1 << axis), 0, "axis {axis} out of OP: {tripped:?}");
+        assert_eq!(tripped.error_code[axis], 0x8130, "the drive lost its outputs: {tripped:?}");
+    }
+    assert!(tripped.stopped == 1, "still stopped until released: {tripped:?}");
+    assert!(after.error_code.iter().all(|c| *c == 0) && after.fault.as_str().is_empty());
+    assert!(
+        driving(&after) && after.quick_stops == stop.quick_stops,
+        "driving since the release: {after:?}"
+    );
+    assert!(held > 500, "the test's controller answered {held} states");
+    println!(
+        "cut 50 ms: {} frames lost, {} working-counter errors, stopped at {} bad exchanges; \
+         {} late cycles, worst round trip {} µs in the last 100 ms; released: {}",
+        after.lost_frames - before.lost_frames,
+        after.wkc_errors - before.wkc_errors,
+        bad(&stop) - bad(&before),
+        after.late_cycles,
+        after.max_round_trip_ns / 1000,
+        after.statusword.iter().map(|w| format!("{w:#06x}")).collect::<Vec<_>>().join(" "),
+    );
+    drop((beats, statuses, robot, node));
+    assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
+}
+
+/// The test's controller in realtime: at every joint state of `domain`, a torque command that
+/// holds the robot where it is (gravity compensation and damping, as the simulator's model
+/// gives them), until `done`; the states it answered.
+fn hold_the_robot(domain: &sandcell_ipc::Domain, done: &AtomicBool) -> u64 {
+    use nalgebra::Vector4;
+    let node = create_node("ecrt-controller", domain).unwrap();
+    let states = JOINT_STATE.receiver(&node, 16).unwrap();
+    let mut commands = JOINT_COMMAND.sender(&node).unwrap();
+    let robot = SimConfig::default().robot;
+    let damping = [200.0, 150.0, 2.0, 0.5];
+    let mut answered = 0;
+    while !done.load(Ordering::Relaxed) {
+        let Some(sample) = states.receive().unwrap() else {
+            states.wait(Duration::from_millis(10)).unwrap();
+            continue;
+        };
+        let state = *sample.payload();
+        let gravity = robot.gravity(&Vector4::from(state.q));
+        let mut command = JointCommand {
+            tick: state.tick,
+            mode: CommandMode::Torque.code(),
+            ..JointCommand::default()
+        };
+        for j in 0..4 {
+            command.tau[j] = gravity[j] - damping[j] * state.qd[j];
+        }
+        commands.send(command).unwrap();
+        answered += 1;
+    }
+    answered
 }

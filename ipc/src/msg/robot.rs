@@ -100,7 +100,8 @@ pub struct DriveStatus {
     pub late_cycles: u64,
     /// Frames that did not come back.
     pub lost_frames: u64,
-    /// Exchanges with a wrong working counter.
+    /// Exchanges without the segment's working counter: a wrong one, or none (a lost frame,
+    /// counted in `lost_frames` too).
     pub wkc_errors: u64,
     /// Quick stops: faults that stopped the drives.
     pub quick_stops: u64,

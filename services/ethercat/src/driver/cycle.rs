@@ -113,7 +113,9 @@ pub struct Counts {
     pub cycles: u64,
     /// Frames that did not come back.
     pub lost_frames: u64,
-    /// Exchanges with a wrong working counter.
+    /// Exchanges that did not give the segment's working counter: a wrong one, or none (a
+    /// frame that did not come back, counted in `lost_frames` too, as SOEM's and TwinCAT's
+    /// working-counter checks count it).
     pub wkc_errors: u64,
     /// Quick stops (faults latched).
     pub quick_stops: u64,
@@ -271,6 +273,7 @@ impl Cycle {
         match exchanged {
             Err(why) => {
                 self.counts.lost_frames += 1;
+                self.counts.wkc_errors += 1;
                 fault = Some(Stop::FrameLost(why.to_owned()));
             }
             Ok(ex) => {
@@ -586,7 +589,7 @@ mod tests {
         // A lost frame: counted, a quick stop at the next exchange.
         let (_, outcome) = cycle.observe(Err("timeout"), 12);
         assert_eq!(outcome, None);
-        assert_eq!(cycle.counts.lost_frames, 1);
+        assert_eq!((cycle.counts.lost_frames, cycle.counts.wkc_errors), (1, 1));
         let outputs = cycle.outputs();
         assert!(outputs.iter().all(|o| o.controlword == Command::QuickStop.controlword()));
         assert!(cycle.fault().unwrap().contains("lost"));

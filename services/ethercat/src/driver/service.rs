@@ -95,9 +95,11 @@ pub fn run(args: EthercatArgs) -> anyhow::Result<()> {
     rt.heartbeat.set_state(ServiceState::Starting);
     rt.heartbeat.beat(0)?;
     tracing::info!(interface = %config.interface, clock = args.clock.name(), "starting the EtherCAT segment");
+    // The ports before the bus: from OP on the drives' watchdog counts, and the first
+    // exchange must follow within it.
+    let mut driver = Driver::open(&rt, &config, args.clock)?;
     let mut bus = Bus::start(&config)?;
     tracing::info!(axes = config.axes.len(), "the segment is in OP");
-    let mut driver = Driver::open(&rt, &config, args.clock)?;
     let result = driver.run(&mut rt, &mut bus);
     driver.hold(&mut bus);
     driver.gate.log_counts();
