@@ -2,8 +2,8 @@
 //! config, the PDO mapping and cyclic synchronous torque configured over CoE in PRE-OP, the
 //! sync manager watchdog set, OP) and the process-data exchange.
 
-use std::sync::Arc;
-use std::time::Duration;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use ethercrab::error::{Error as CrabError, MailboxError};
 use ethercrab::std::ethercat_now;
@@ -150,6 +150,10 @@ fn identity_text(identity: &Identity, serial: bool) -> String {
 /// The ethercrab MainDevice and its TX/RX thread.
 struct Main {
     maindevice: Arc<MainDevice<'static>>,
+    /// Held by the TX/RX thread while it hands a frame on (sends one, or takes a reply in):
+    /// an exchange that gives up its frame drops it only between two such steps (see
+    /// [`Main::within`]).
+    moving: Arc<Mutex<()>>,
 }
 
 impl Main {
@@ -161,13 +165,6 @@ impl Main {
         if unsafe { libc::if_nametoindex(name.as_ptr()) } == 0 {
             return Err(StartError::NoInterface(interface));
         }
-        // One storage per segment, for the process's life (ethercrab's PDU loop borrows it).
-        let storage: &'static PduStorage<MAX_FRAMES, MAX_PDU_DATA> =
-            Box::leak(Box::new(PduStorage::new()));
-        let (tx, rx, pdu_loop) = storage.try_split().map_err(|()| StartError::State {
-            state: "INIT",
-            error: "the PDU storage was split twice".to_owned(),
-        })?;
         let timeouts = Timeouts {
             wait_loop_delay: Duration::from_millis(1),
             mailbox_response: Duration::from_millis(1000),
@@ -182,18 +179,79 @@ impl Main {
             dc_static_sync_iterations: dc_iterations,
             ..MainDeviceConfig::default()
         };
-        let maindevice = Arc::new(MainDevice::new(pdu_loop, timeouts, main_config));
         let socket = |source| StartError::Socket { interface: config.interface.clone(), source };
         let link = RawLink::open(&config.interface).map_err(|e| match e {
             LinkError::NoInterface(name) => StartError::NoInterface(name),
             LinkError::Socket { source, .. } => socket(source),
         })?;
-        let wake = Wake::new().map_err(socket)?;
+        Self::over(link, timeouts, main_config).map_err(socket)
+    }
+
+    /// A MainDevice whose frames go over `wire`, moved by a TX/RX thread of its own.
+    fn over(
+        wire: impl Wire,
+        timeouts: Timeouts,
+        config: MainDeviceConfig,
+    ) -> std::io::Result<Self> {
+        // One storage per segment, for the process's life (ethercrab's PDU loop borrows it).
+        let storage: &'static PduStorage<MAX_FRAMES, MAX_PDU_DATA> =
+            Box::leak(Box::new(PduStorage::new()));
+        let (tx, rx, pdu_loop) = storage
+            .try_split()
+            .map_err(|()| std::io::Error::other("the PDU storage was split twice"))?;
+        let maindevice = Arc::new(MainDevice::new(pdu_loop, timeouts, config));
+        let moving = Arc::new(Mutex::new(()));
+        let wake = Wake::new()?;
+        let held = Arc::clone(&moving);
         std::thread::Builder::new()
             .name("ethercat-txrx".into())
-            .spawn(move || move_frames(&link, &wake, tx, rx))
-            .map_err(socket)?;
-        Ok(Self { maindevice })
+            .spawn(move || move_frames(&wire, &wake, &held, tx, rx))?;
+        Ok(Self { maindevice, moving })
+    }
+
+    /// Runs `future` (an exchange of frames) until it ends or `deadline` passes: `None` when
+    /// it did not end in time. Giving a frame up, ethercrab frees its slot; had it freed it
+    /// while the TX/RX thread was sending the frame (a thread held up by the host for longer
+    /// than the frame's time), the thread would mark it sent afterwards, take its reply into a
+    /// slot no one reads, and that slot would claim every later reply with the same PDU index:
+    /// a frame lost every 256 PDUs for good. So the future is dropped only while that thread
+    /// is between frames.
+    fn within<F: std::future::Future>(&self, deadline: Instant, future: F) -> Option<F::Output> {
+        // Declared before the future: dropped after it.
+        let _between_frames;
+        let mut future = std::pin::pin!(future);
+        let ended = block(futures_lite::future::or(async { Some(future.as_mut().await) }, async {
+            async_io::Timer::at(deadline).await;
+            None
+        }));
+        _between_frames = ended
+            .is_none()
+            .then(|| self.moving.lock().unwrap_or_else(std::sync::PoisonError::into_inner));
+        ended
+    }
+}
+
+/// What the TX/RX thread moves frames over: the segment's raw link.
+trait Wire: Send + 'static {
+    /// Sends one frame (Ethernet header on); a frame the link loses is not an error.
+    fn send(&self, frame: &[u8]) -> std::io::Result<()>;
+    /// One frame that came in, if one is waiting.
+    fn receive(&self, buffer: &mut [u8]) -> std::io::Result<Option<usize>>;
+    /// The descriptor to wait on for frames coming in.
+    fn fd(&self) -> std::os::fd::BorrowedFd<'_>;
+}
+
+impl Wire for RawLink {
+    fn send(&self, frame: &[u8]) -> std::io::Result<()> {
+        RawLink::send(self, frame)
+    }
+
+    fn receive(&self, buffer: &mut [u8]) -> std::io::Result<Option<usize>> {
+        RawLink::receive(self, buffer, Duration::ZERO)
+    }
+
+    fn fd(&self) -> std::os::fd::BorrowedFd<'_> {
+        RawLink::fd(self)
     }
 }
 
@@ -246,15 +304,24 @@ impl std::task::Wake for Waking {
 /// to it, on the segment's raw link. A link that is down loses the frames it would carry (the
 /// exchange that sent them times out), as a cut cable does, and the thread goes on: once the
 /// link is back, so are the exchanges.
-fn move_frames(link: &RawLink, wake: &Wake, mut tx: PduTx<'static>, mut rx: PduRx<'static>) {
+fn move_frames(
+    link: &impl Wire,
+    wake: &Wake,
+    moving: &Mutex<()>,
+    mut tx: PduTx<'static>,
+    mut rx: PduRx<'static>,
+) {
     use std::os::fd::AsRawFd;
+    let hold = || moving.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     let waker = std::task::Waker::from(Arc::new(Waking(wake.raw())));
     let mut buffer = vec![0u8; 2048];
     let mut failed_sends = 0u64;
     while !tx.should_exit() {
         // Registered again every time: a wake-up takes the waker.
         tx.replace_waker(&waker);
-        while let Some(frame) = tx.next_sendable_frame() {
+        loop {
+            let _moving = hold();
+            let Some(frame) = tx.next_sendable_frame() else { break };
             let sent = frame.send_blocking(|data| match link.send(data) {
                 Ok(()) => Ok(data.len()),
                 Err(error) => {
@@ -285,8 +352,9 @@ fn move_frames(link: &RawLink, wake: &Wake, mut tx: PduTx<'static>, mut rx: PduR
         }
         if fds[0].revents != 0 {
             loop {
-                match link.receive(&mut buffer, Duration::ZERO) {
+                match link.receive(&mut buffer) {
                     Ok(Some(len)) => {
+                        let _moving = hold();
                         if let Err(error) = rx.receive_frame(&buffer[..len]) {
                             tracing::debug!(?error, "a frame that is not a reply was ignored");
                         }
@@ -549,14 +617,11 @@ impl Bus {
             }
         }
         // The frame's own deadline: a lost frame costs a cycle or two, not the start-up's
-        // patience (a frame dropped here is released by ethercrab).
-        let deadline = std::time::Instant::now() + self.frame_timeout;
-        let exchange = async { Some(self.group.tx_rx_sync_system_time(md).await) };
-        let late = async {
-            async_io::Timer::at(deadline).await;
-            None
-        };
-        let response = futures_lite::future::block_on(futures_lite::future::or(exchange, late))
+        // patience.
+        let deadline = Instant::now() + self.frame_timeout;
+        let response = self
+            .main
+            .within(deadline, self.group.tx_rx_sync_system_time(md))
             .ok_or_else(|| format!("no reply within {} ms", self.frame_timeout.as_millis()))?
             .map_err(|e| describe(&e))?;
         let reference_time_ns = match (response.extra, self.dc_offset) {
@@ -588,5 +653,86 @@ impl Bus {
         block(device.register_write(AL_CONTROL_REGISTER, AL_OP_ACK))
             .map(|_| ())
             .map_err(|e| describe(&e))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::net::UnixDatagram;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    use ethercrab::Command;
+
+    use super::*;
+
+    /// A wire to a SubDevice that answers every frame unchanged (as a segment that reads
+    /// nothing does), whose next send can be held up as a stalled host holds up a thread.
+    struct Pipe {
+        near: UnixDatagram,
+        hold_next_send: Arc<AtomicBool>,
+    }
+
+    /// How long a held-up send takes.
+    const HELD_UP: Duration = Duration::from_millis(30);
+
+    impl Wire for Pipe {
+        fn send(&self, frame: &[u8]) -> std::io::Result<()> {
+            if self.hold_next_send.swap(false, Ordering::SeqCst) {
+                std::thread::sleep(HELD_UP);
+            }
+            self.near.send(frame).map(|_| ())
+        }
+
+        fn receive(&self, buffer: &mut [u8]) -> std::io::Result<Option<usize>> {
+            match self.near.recv(buffer) {
+                Ok(len) => Ok(Some(len)),
+                Err(error) if error.kind() == std::io::ErrorKind::WouldBlock => Ok(None),
+                Err(error) => Err(error),
+            }
+        }
+
+        fn fd(&self) -> std::os::fd::BorrowedFd<'_> {
+            use std::os::fd::AsFd;
+            self.near.as_fd()
+        }
+    }
+
+    /// The far end: every frame back, its source address marked as a SubDevice marks it.
+    fn answer(far: UnixDatagram) {
+        let mut frame = [0u8; 2048];
+        while let Ok(len) = far.recv(&mut frame) {
+            frame[6] |= 0x02;
+            if far.send(&frame[..len]).is_err() {
+                return;
+            }
+        }
+    }
+
+    #[test]
+    fn a_frame_given_up_while_it_is_being_sent_costs_no_later_frame() {
+        let (near, far) = UnixDatagram::pair().expect("a socket pair");
+        near.set_nonblocking(true).expect("non-blocking");
+        std::thread::spawn(move || answer(far));
+        let hold_next_send = Arc::new(AtomicBool::new(false));
+        let wire = Pipe { near, hold_next_send: Arc::clone(&hold_next_send) };
+        let timeouts = Timeouts {
+            pdu: Duration::from_millis(200),
+            wait_loop_delay: Duration::from_millis(1),
+            ..Timeouts::default()
+        };
+        let main = Main::over(wire, timeouts, MainDeviceConfig::default()).expect("a MainDevice");
+        let read = || Command::brd(0x0000).ignore_wkc().receive::<u16>(&main.maindevice);
+        let in_time = |ms| Instant::now() + Duration::from_millis(ms);
+        assert!(main.within(in_time(100), read()).is_some_and(|r| r.is_ok()), "a first read");
+
+        // Given up after 2 ms while its send is held up for 30.
+        hold_next_send.store(true, Ordering::SeqCst);
+        assert!(main.within(in_time(2), read()).is_none(), "the held-up read given up");
+
+        // Past the next time every PDU index comes round (one per read), each read comes back.
+        for n in 0..600 {
+            let read = main.within(in_time(100), read());
+            assert!(read.as_ref().is_some_and(|r| r.is_ok()), "read {n} after it: {read:?}");
+        }
     }
 }

@@ -152,10 +152,16 @@ impl Driver {
     fn run(&mut self, rt: &mut Runtime, bus: &mut Bus) -> anyhow::Result<()> {
         let mut ticker = Ticker::new(self.cycle_ns);
         let mut ready = false;
+        // Realtime: the cycle's deadline, its state's cell time (as the simulator stamps its
+        // ticks).
+        let mut deadline_ns = 0;
         while !rt.shutdown_requested() {
+            let mut missed = 0;
             if self.clock == ClockMode::Realtime {
                 let tick = ticker.wait();
+                missed = tick.missed;
                 self.late_cycles += tick.missed;
+                deadline_ns = tick.deadline_ns + tick.missed * self.cycle_ns;
                 self.take_newest_command()?;
             }
             let started = mono_now_ns();
@@ -167,7 +173,7 @@ impl Driver {
                     (ns + self.cycle_ns / 2) / self.cycle_ns * self.cycle_ns
                 }
                 (ClockMode::Lockstep, _) => self.cell_ns + self.cycle_ns,
-                (ClockMode::Realtime, _) => started,
+                (ClockMode::Realtime, _) => deadline_ns,
             };
             let state = JointState {
                 tick: self.tick,
@@ -185,7 +191,7 @@ impl Driver {
             }
             self.serve(bus)?;
             self.report(rt)?;
-            rt.heartbeat.record_tick(mono_now_ns().saturating_sub(started), 0);
+            rt.heartbeat.record_tick(mono_now_ns().saturating_sub(started), missed);
             rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
             if self.clock == ClockMode::Lockstep {
                 self.wait_for_command(rt, bus)?;
