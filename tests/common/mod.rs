@@ -182,6 +182,19 @@ impl Drop for Proc {
     }
 }
 
+/// A process a test started with a command of its own (in a network namespace, its output
+/// where the test wants it), killed by its pid if the test ends before it does.
+pub struct Started(pub Child);
+
+impl Drop for Started {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
 /// A fresh folder `sandcell-NAME-PID` in the temporary directory, removed when dropped.
 pub struct TempFolder(pub std::path::PathBuf);
 
