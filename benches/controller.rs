@@ -6,12 +6,16 @@
 //!
 //! `cargo bench --bench controller` (full) or `cargo bench --bench controller -- --smoke`.
 
+#[path = "common.rs"]
+mod common;
 #[path = "summary.rs"]
 mod summary;
 
+use common::{Proc, quantiles};
+
 use std::io::Write;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use nalgebra::Point3;
@@ -27,12 +31,6 @@ use sandcell_sim::SimConfig;
 use sandcell_sim::dynamics::State;
 use sandcell_sim::object::Object;
 use sandcell_sim::world::World;
-
-fn quantiles(mut ns: Vec<u64>) -> (f64, f64, f64) {
-    ns.sort_unstable();
-    let q = |p: f64| ns[((ns.len() - 1) as f64 * p).round() as usize] as f64 / 1000.0;
-    (q(0.5), q(0.99), *ns.last().unwrap_or(&0) as f64 / 1000.0)
-}
 
 /// One row of the Fig. 11 data: cell time from the start of the contact phase (s), z_q, u.
 type Fig11Row = (f64, [f64; 4], [f64; 4]);
@@ -150,17 +148,6 @@ impl TempDir {
 impl Drop for TempDir {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// A child process of the benchmark, stopped by its pid.
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        // SAFETY: plain syscall on a child this benchmark started.
-        unsafe { libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM) };
-        let _ = self.0.wait();
     }
 }
 

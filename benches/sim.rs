@@ -4,8 +4,12 @@
 //!
 //! `cargo bench --bench sim` (full) or `cargo bench --bench sim -- --smoke`.
 
+#[path = "common.rs"]
+mod common;
 #[path = "summary.rs"]
 mod summary;
+
+use common::quantiles;
 
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -22,12 +26,6 @@ use sandcell_sim::world::World;
 fn object() -> Object {
     Object::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("objects/watch_box.toml"))
         .expect("watch box")
-}
-
-fn quantiles(mut ns: Vec<u64>) -> (f64, f64, f64) {
-    ns.sort_unstable();
-    let q = |p: f64| ns[((ns.len() - 1) as f64 * p).round() as usize] as f64 / 1000.0;
-    (q(0.5), q(0.99), *ns.last().unwrap() as f64 / 1000.0)
 }
 
 /// Per-tick cost of `ticks` steps, µs (p50, p99, max).

@@ -1,0 +1,28 @@
+//! What several benchmarks share: latency quantiles, and child processes stopped by their pid.
+
+#![allow(dead_code)]
+
+use std::process::Child;
+
+/// p50, p99 and the maximum of `ns`, in µs (zeros for no samples).
+pub fn quantiles(mut ns: Vec<u64>) -> (f64, f64, f64) {
+    if ns.is_empty() {
+        return (0.0, 0.0, 0.0);
+    }
+    ns.sort_unstable();
+    let q = |p: f64| ns[((ns.len() - 1) as f64 * p).round() as usize] as f64 / 1000.0;
+    (q(0.5), q(0.99), *ns.last().unwrap() as f64 / 1000.0)
+}
+
+/// A child process of the benchmark, stopped by its pid (SIGTERM) and waited for when
+/// dropped, also when the benchmark panics.
+#[derive(Debug)]
+pub struct Proc(pub Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        // SAFETY: plain syscall on a child this benchmark started.
+        unsafe { libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM) };
+        let _ = self.0.wait();
+    }
+}
