@@ -8,12 +8,16 @@
 //! and the quick cell's watch box in real time, idle and loaded. `-- --smoke`: the quick cell in
 //! lockstep, and 30 s of the quick cell in real time under load.
 
+#[path = "common.rs"]
+mod common;
 #[path = "summary.rs"]
 mod summary;
 
+use common::stress_ng;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use sandcell_ipc::runtime::create_node;
@@ -99,30 +103,12 @@ fn pss_kib(pid: u32) -> u64 {
         .unwrap_or(0)
 }
 
-fn stress_ng() -> Option<Child> {
-    match Command::new("stress-ng")
-        .args(["--cpu", "2", "--cpu-method", "matrixprod", "--quiet"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-    {
-        Ok(child) => Some(child),
-        Err(error) => {
-            println!(
-                "stress-ng cannot be started ({error}): install it (`apt-get install stress-ng`; \
-                 benches/run does) for the loaded run"
-            );
-            None
-        }
-    }
-}
-
 fn run(spec: &Run) -> Option<Outcome> {
     let domain = TestDomain::new(spec.label);
     let dir = std::env::temp_dir().join(format!("sandcell-bench-{}", domain.name()));
     std::fs::create_dir_all(&dir).expect("bench folder");
     let config = config_copy(spec.config, &dir, domain.name());
-    let mut load = if spec.loaded { Some(stress_ng()?) } else { None };
+    let load = if spec.loaded { Some(stress_ng()?) } else { None };
     let mut command = Command::new(env!("CARGO_BIN_EXE_sandcell"));
     command.arg("run").arg("--config").arg(&config).arg("--new-batch");
     if spec.realtime {
@@ -160,10 +146,7 @@ fn run(spec: &Run) -> Option<Outcome> {
         std::thread::sleep(Duration::from_millis(250));
     };
     outcome.wall_s = started.elapsed().as_secs_f64();
-    if let Some(load) = &mut load {
-        let _ = load.kill();
-        let _ = load.wait();
-    }
+    drop(load);
     drop(heartbeats);
     drop(node);
     for ((service, _), (ticks, missed, max_ns)) in beats {

@@ -1,8 +1,9 @@
-//! What several benchmarks share: latency quantiles, and child processes stopped by their pid.
+//! What several benchmarks share: latency quantiles, child processes stopped by their pid, and
+//! the load beside a run.
 
 #![allow(dead_code)]
 
-use std::process::Child;
+use std::process::{Child, Command, Stdio};
 
 /// p50, p99 and the maximum of `ns`, in µs (zeros for no samples).
 pub fn quantiles(mut ns: Vec<u64>) -> (f64, f64, f64) {
@@ -24,5 +25,25 @@ impl Drop for Proc {
         // SAFETY: plain syscall on a child this benchmark started.
         unsafe { libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM) };
         let _ = self.0.wait();
+    }
+}
+
+/// Starts `stress-ng --cpu 2` beside the benchmark (stopped when dropped); `None`, said on
+/// stdout, when it cannot be started.
+pub fn stress_ng() -> Option<Proc> {
+    match Command::new("stress-ng")
+        .args(["--cpu", "2", "--cpu-method", "matrixprod", "--quiet"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+    {
+        Ok(child) => Some(Proc(child)),
+        Err(error) => {
+            println!(
+                "stress-ng cannot be started ({error}): install it (`apt-get install stress-ng`; \
+                 benches/run does); the loaded runs are skipped"
+            );
+            None
+        }
     }
 }

@@ -24,10 +24,10 @@ mod netns;
 #[path = "summary.rs"]
 mod summary;
 
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use common::{Proc, quantiles};
+use common::{Proc, quantiles, stress_ng};
 use netns::{Namespace, enter, root_user};
 use sandcell_ethercat::driver::EthercatConfig;
 use sandcell_ethercat::driver::axis::Outputs;
@@ -208,20 +208,6 @@ fn through(
     }
     assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
     (measured, status)
-}
-
-/// Starts `stress-ng --cpu 2` beside the benchmark, if it is installed.
-fn stress_ng() -> Option<Proc> {
-    Command::new("stress-ng")
-        .args(["--cpu", "2", "--cpu-method", "matrixprod", "--quiet"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .map(Proc)
-        .map_err(|error| {
-            println!("stress-ng cannot be started ({error}): the loaded rows are skipped");
-        })
-        .ok()
 }
 
 fn main() {

@@ -395,9 +395,7 @@ fn soem_against_the_simulator(clock: &str, script: &str) -> (serde_json::Value, 
         .env("PYTHONPATH", &site)
         .output()
         .unwrap();
-    // SAFETY: plain syscall on the process this test started.
-    unsafe { libc::kill(sim.0.id() as libc::pid_t, libc::SIGTERM) };
-    let status = sim.0.wait().unwrap();
+    let status = terminate(&mut sim.0);
     let stdout = String::from_utf8_lossy(&python.stdout);
     assert!(python.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&python.stderr));
     assert!(status.success(), "the simulator stopped on SIGTERM: {status}");

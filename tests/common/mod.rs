@@ -25,7 +25,7 @@ use sandcell_ipc::testing::TestDomain;
 /// A process of the test, killed (by its pid) if the test ends before it does.
 pub struct Proc {
     pub name: String,
-    child: Child,
+    child: Started,
     lines: mpsc::Receiver<String>,
 }
 
@@ -64,7 +64,7 @@ pub fn spawn_env(
             }
         }
     });
-    Proc { name: name.to_owned(), child, lines }
+    Proc { name: name.to_owned(), child: Started(child), lines }
 }
 
 impl Proc {
@@ -100,7 +100,7 @@ impl Proc {
         let mut lines = Vec::new();
         loop {
             lines.extend(self.lines.try_iter());
-            if let Some(status) = self.child.try_wait().expect("try_wait") {
+            if let Some(status) = self.child.0.try_wait().expect("try_wait") {
                 // The rest of what it printed: the reader thread ends at the end of its output.
                 let until = std::time::Instant::now() + Duration::from_secs(2);
                 while let Ok(line) = self
@@ -130,7 +130,7 @@ impl Proc {
     pub fn wait_exit(&mut self, timeout: Duration) -> std::process::ExitStatus {
         let deadline = std::time::Instant::now() + timeout;
         loop {
-            if let Some(status) = self.child.try_wait().expect("try_wait") {
+            if let Some(status) = self.child.0.try_wait().expect("try_wait") {
                 return status;
             }
             assert!(
@@ -144,17 +144,17 @@ impl Proc {
 
     /// True once the process has exited (its status is kept for [`Proc::wait_exit`]).
     pub fn exited(&mut self) -> bool {
-        self.child.try_wait().expect("try_wait").is_some()
+        self.child.0.try_wait().expect("try_wait").is_some()
     }
 
     /// The process's stdin, if piped.
     pub fn close_stdin(&mut self) {
-        drop(self.child.stdin.take());
+        drop(self.child.0.stdin.take());
     }
 
     /// The process id.
     pub fn pid(&self) -> u32 {
-        self.child.id()
+        self.child.0.id()
     }
 
     /// Waits up to `timeout` for the process to exit; its status and every line it printed
@@ -173,17 +173,9 @@ impl Proc {
     }
 }
 
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
-
-/// A process a test started with a command of its own (in a network namespace, its output
-/// where the test wants it), killed by its pid if the test ends before it does.
+/// A process a test started, killed by its pid if the test ends before it does (a [`Proc`]'s,
+/// or one a test started with a command of its own: in a network namespace, its output where
+/// the test wants it).
 pub struct Started(pub Child);
 
 impl Drop for Started {
