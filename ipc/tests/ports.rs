@@ -121,11 +121,13 @@ fn heartbeats_carry_the_loop_statistics_and_are_rate_limited() {
     assert_eq!(first.pid, std::process::id());
     assert_eq!(first.state(), Some(ServiceState::Ready));
     assert_eq!((first.ticks, first.deadline_misses, first.max_tick_ns), (2, 2, 450_000));
+    assert_eq!(first.mean_tick_ns, 285_000, "the mean of the ticks since the last heartbeat");
     let second = beats.receive().unwrap().expect("second heartbeat");
     let second = second.payload();
     assert_eq!(second.state(), Some(ServiceState::Degraded));
     assert_eq!(second.fault.as_str(), "wrench stream silent for 4 ms");
     assert_eq!(second.max_tick_ns, 0, "the maximum restarts with every heartbeat");
+    assert_eq!(second.mean_tick_ns, 0, "and so does the mean");
     assert!(beats.receive().unwrap().is_none());
 }
 

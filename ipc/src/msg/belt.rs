@@ -17,10 +17,15 @@ pub mod belt_flags {
     /// The converter has tripped; `fault_code` says why, and it runs again only after a fault
     /// reset.
     pub const FAULT: u32 = 1 << 2;
+    /// The converter's driver has no reply from it: the other fields are the last ones read,
+    /// and nothing is known of the motor now.
+    pub const NO_REPLY: u32 = 1 << 3;
 }
 
 /// The converter's feedback, published by its driver (real or simulated) at least every 10 ms
-/// and at once when a flag or the fault code changes.
+/// and at once when a flag or the fault code changes. `stamp.cell_time_ns` is the cell time of
+/// the state; a hardware converter's driver stamps its own clock (`CLOCK_MONOTONIC`) in either
+/// clock mode, since a real converter does not step with the simulator.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("sandcell/BeltState")]
@@ -50,6 +55,11 @@ impl BeltState {
         self.flags & belt_flags::AT_SPEED != 0
     }
 
+    /// True while the driver has no reply from the converter (its state is the last read).
+    pub fn no_reply(&self) -> bool {
+        self.flags & belt_flags::NO_REPLY != 0
+    }
+
     /// The fault code while the converter has tripped.
     pub fn fault(&self) -> Option<u32> {
         (self.flags & belt_flags::FAULT != 0).then_some(self.fault_code)
@@ -69,7 +79,8 @@ impl BeltState {
             (None, true, false) => "running up".to_owned(),
             (None, false, _) => "stopped".to_owned(),
         };
-        format!("{what}, {:.1} Hz", self.frequency_hz)
+        let link = if self.no_reply() { " (no reply: last state read)" } else { "" };
+        format!("{what}, {:.1} Hz{link}", self.frequency_hz)
     }
 }
 

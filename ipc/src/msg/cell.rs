@@ -134,6 +134,8 @@ pub mod machine_known {
     pub const IO: u32 = 1 << 0;
     /// The belt fields are the converter's.
     pub const BELT: u32 = 1 << 1;
+    /// The I/O module's driver has no reply from it: the I/O fields are the last ones read.
+    pub const IO_NO_REPLY: u32 = 1 << 2;
 }
 
 impl CellState {
@@ -209,9 +211,15 @@ impl CellState {
     pub fn machine_lines(&self) -> Vec<String> {
         let mut lines = Vec::new();
         if self.machine_known & machine_known::IO != 0 {
+            let link = if self.machine_known & machine_known::IO_NO_REPLY != 0 {
+                super::IoLink::NoReply
+            } else {
+                super::IoLink::Ok
+            };
             let io = super::IoState {
                 inputs: self.io_inputs,
                 outputs: self.io_outputs,
+                link: link.code(),
                 ..super::IoState::default()
             };
             lines.push(format!("io: {}", io.describe()));

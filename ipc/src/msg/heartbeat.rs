@@ -32,8 +32,11 @@ pub struct Heartbeat {
     pub ticks: u64,
     /// Ticks that missed their deadline since start.
     pub deadline_misses: u64,
-    /// Longest tick compute time since the previous heartbeat, ns.
+    /// Longest tick compute time since the previous heartbeat, ns (a device driver: its
+    /// longest exchange with the device).
     pub max_tick_ns: u64,
+    /// Mean tick compute time since the previous heartbeat, ns (0: no tick since).
+    pub mean_tick_ns: u64,
     /// The service's name as in the cell config.
     pub service: ShortText,
     /// Operating-system process id.

@@ -75,7 +75,9 @@ wire_enum! {
 }
 
 /// The I/O module's inputs and outputs, published by its driver (real or simulated) at least
-/// every 10 ms and at once when an input or output changes.
+/// every 10 ms and at once when an input or output changes. `stamp.cell_time_ns` is the cell
+/// time of the state; a hardware module's driver stamps its own clock (`CLOCK_MONOTONIC`) in
+/// either clock mode, since a real module does not step with the simulator.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[type_name("sandcell/IoState")]

@@ -24,6 +24,9 @@ pub struct HeartbeatSender {
     ticks: u64,
     deadline_misses: u64,
     max_tick_ns: u64,
+    /// Sum and count of the tick times since the last heartbeat.
+    sum_tick_ns: u64,
+    ticks_since_beat: u64,
     last_sent_mono_ns: Option<u64>,
 }
 
@@ -39,6 +42,8 @@ impl HeartbeatSender {
             ticks: 0,
             deadline_misses: 0,
             max_tick_ns: 0,
+            sum_tick_ns: 0,
+            ticks_since_beat: 0,
             last_sent_mono_ns: None,
         })
     }
@@ -75,6 +80,13 @@ impl HeartbeatSender {
         self.ticks += 1;
         self.deadline_misses += missed;
         self.max_tick_ns = self.max_tick_ns.max(compute_ns);
+        self.sum_tick_ns = self.sum_tick_ns.saturating_add(compute_ns);
+        self.ticks_since_beat += 1;
+    }
+
+    /// Counts `missed` deadlines that no tick stands for (a device driver's missed polls).
+    pub fn record_missed(&mut self, missed: u64) {
+        self.deadline_misses += missed;
     }
 
     /// Ticks counted so far.
@@ -105,6 +117,7 @@ impl HeartbeatSender {
             ticks: self.ticks,
             deadline_misses: self.deadline_misses,
             max_tick_ns: self.max_tick_ns,
+            mean_tick_ns: self.sum_tick_ns.checked_div(self.ticks_since_beat).unwrap_or(0),
             service: self.service,
             pid: self.pid,
             state: self.state.code(),
@@ -115,6 +128,8 @@ impl HeartbeatSender {
         self.sender.send(heartbeat)?;
         self.last_sent_mono_ns = Some(mono_now_ns());
         self.max_tick_ns = 0;
+        self.sum_tick_ns = 0;
+        self.ticks_since_beat = 0;
         Ok(())
     }
 }

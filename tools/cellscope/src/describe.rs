@@ -248,7 +248,8 @@ impl Describe for Heartbeat {
             "stamp": stamp(&self.stamp), "service": self.service.as_str(), "pid": self.pid,
             "state": name_or(ServiceState::from_code(self.state), ServiceState::name, self.state),
             "ticks": self.ticks, "deadline_misses": self.deadline_misses,
-            "max_tick_us": self.max_tick_ns as f64 * 1e-3, "fault": self.fault.as_str(),
+            "max_tick_us": self.max_tick_ns as f64 * 1e-3,
+            "mean_tick_us": self.mean_tick_ns as f64 * 1e-3, "fault": self.fault.as_str(),
         })
     }
 }
