@@ -66,6 +66,9 @@ enum Command {
     /// EtherCAT commissioning.
     #[command(subcommand)]
     Ethercat(EthercatCommand),
+    /// Modbus commissioning: the I/O module and the belt's converter.
+    #[command(subcommand)]
+    Modbus(ModbusCommand),
     /// IPC diagnostics: stream, receive and time samples through the cell's services.
     #[command(subcommand)]
     Probe(sandcell_probe::ProbeCommand),
@@ -76,6 +79,20 @@ enum EthercatCommand {
     /// List the SubDevices of a segment: position, station address, alias, identity, name,
     /// AL state and status code (the scan takes them to PRE-OP).
     Scan(sandcell_ethercat::driver::scan::ScanArgs),
+}
+
+#[derive(Debug, Subcommand)]
+enum ModbusCommand {
+    /// Read every mapped point of a device once and print it with its raw value and its
+    /// meaning (inputs and outputs on or off, the converter's words and frequencies); a point
+    /// the device refuses is printed with its exception, and the command then fails.
+    Read {
+        /// The cell config whose `[devices.DEVICE.modbus]` map is read.
+        #[arg(long, default_value = "cells/modbus.toml")]
+        config: std::path::PathBuf,
+        /// io or belt.
+        device: String,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -121,7 +138,7 @@ enum CellCommand {
     Reset(CellTarget),
     /// Serve a device by another backend (commissioning; refused while in contact).
     Swap {
-        /// robot, sensor or scanner (io and belt are served by the simulator only so far).
+        /// robot, sensor or scanner (io and belt keep the backend of the cell config).
         device: String,
         /// The backend: sim, netft, files.
         backend: String,
@@ -186,6 +203,7 @@ fn service(name: &str, args: Vec<String>) -> anyhow::Result<()> {
         "controller" => sandcell_controller::service::run(service_args(name, args)?),
         "inspector" => sandcell_inspector::service::run(service_args(name, args)?),
         "netft" => sandcell_netft::service::run(service_args(name, args)?),
+        "modbus" => sandcell_modbus::service::run(service_args(name, args)?),
         "ethercat" => sandcell_ethercat::driver::service::run(service_args(name, args)?),
         "scanner-files" => sandcell_scanfiles::service::run(service_args(name, args)?),
         _ => anyhow::bail!(
@@ -241,6 +259,35 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Ethercat(EthercatCommand::Scan(args)) => {
             sandcell_ethercat::driver::scan::run(args)
         }
+        Command::Modbus(ModbusCommand::Read { config, device }) => modbus_read(&config, &device),
         Command::Probe(command) => sandcell_probe::run(command),
     }
+}
+
+/// `sandcell modbus read`: the device's map from the cell config, every point read once.
+fn modbus_read(config: &std::path::Path, device: &str) -> anyhow::Result<()> {
+    let cell = sandcell_supervisor::CellConfig::load(config)?;
+    let (key, table) = match device {
+        "io" => ("devices.io.modbus", &cell.devices.io.modbus),
+        "belt" => ("devices.belt.modbus", &cell.devices.belt.modbus),
+        _ => anyhow::bail!("unknown device {device:?}: Modbus serves io and belt"),
+    };
+    let Some(table) = table else {
+        anyhow::bail!("{}: no [{key}] map: the {device} is not on Modbus here", config.display())
+    };
+    let text = toml::to_string(table)?;
+    let readout = match device {
+        "io" => sandcell_modbus::read::io(&sandcell_modbus::config::IoMap::parse(&text, key)?),
+        _ => sandcell_modbus::read::belt(&sandcell_modbus::config::BeltMap::parse(&text, key)?),
+    }
+    .map_err(|e| anyhow::anyhow!("{key}: {e}"))?;
+    print!("{}", readout.text);
+    if !readout.refused.is_empty() {
+        anyhow::bail!(
+            "{key}: the device refuses {} of the map's points: {}",
+            readout.refused.len(),
+            readout.refused.join("; ")
+        );
+    }
+    Ok(())
 }

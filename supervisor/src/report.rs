@@ -78,6 +78,17 @@ pub enum Event {
     },
     /// Every service is ready after a wait.
     AllReady,
+    /// The job waits for a device that does not answer its driver (the I/O module, the
+    /// converter).
+    DeviceWaiting {
+        /// Which and why, in words.
+        why: String,
+    },
+    /// The device the job waited for answers again.
+    DeviceBack {
+        /// Its driver's service.
+        device: String,
+    },
     /// The job paused.
     Paused {
         /// The step it will go on with.
@@ -376,6 +387,8 @@ impl Event {
                 format!("waiting for {} to be ready", services.join(", "))
             }
             Event::AllReady => "every service is ready".to_owned(),
+            Event::DeviceWaiting { why } => format!("waiting: {why}"),
+            Event::DeviceBack { device } => format!("{device}: its device answers again"),
             Event::PartTaken { object } => {
                 format!("  part {} taken at the dock: the gripper closed on it", object + 1)
             }

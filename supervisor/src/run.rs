@@ -172,6 +172,8 @@ fn process_specs(
 ) -> anyhow::Result<Vec<ProcessSpec>> {
     let mut driver_args: BTreeMap<&str, Vec<String>> = BTreeMap::new();
     let mut simulated = vec!["robot"];
+    // The Modbus driver serves the I/O module and the converter in one process: one file.
+    let mut modbus = toml::Table::new();
     for (device, device_config) in config.devices.all() {
         if device_config.backend == Backend::Sim && device != "robot" {
             simulated.push(device);
@@ -180,6 +182,8 @@ fn process_specs(
             (Backend::Ethercat, device_config.ethercat.is_some()),
             (Backend::Netft, device_config.netft.is_some()),
             (Backend::Files, device_config.files.is_some()),
+            // Only the devices on Modbus now: the driver serves every device of its file.
+            (Backend::Modbus, false),
         ];
         for (backend, given) in configured {
             if !(given || device_config.backend == backend) {
@@ -206,8 +210,20 @@ fn process_specs(
                         vec!["--folder".into(), folder.display().to_string()],
                     );
                 }
+                DeviceSettings::Modbus(text) => {
+                    let table: toml::Table = toml::from_str(&text)?;
+                    modbus.insert(device.to_owned(), toml::Value::Table(table));
+                }
             }
         }
+    }
+    if !modbus.is_empty() {
+        let dir = state_dir.join("devices");
+        let file = dir.join("modbus.toml");
+        std::fs::create_dir_all(&dir)
+            .and_then(|()| std::fs::write(&file, toml::to_string(&modbus).unwrap_or_default()))
+            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", file.display()))?;
+        driver_args.insert("modbus", vec!["--config".into(), file.display().to_string()]);
     }
     driver_args.insert("sim", vec!["--serve".into(), simulated.join(",")]);
     let logs = config.state_dir().join("logs");
@@ -272,6 +288,10 @@ fn standby_driver(config: &CellConfig, service: &crate::config::ServiceConfig) -
         Some("ethercat") => config.devices.robot.backend != Backend::Ethercat,
         Some("netft") => config.devices.sensor.backend != Backend::Netft,
         Some("scanner-files") => config.devices.scanner.backend != Backend::Files,
+        Some("modbus") => {
+            config.devices.io.backend != Backend::Modbus
+                && config.devices.belt.backend != Backend::Modbus
+        }
         _ => false,
     }
 }

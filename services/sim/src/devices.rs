@@ -149,6 +149,8 @@ pub struct Devices {
     running: bool,
     setpoint_hz: f64,
     frequency_hz: f64,
+    /// The output frequency of a real converter the belt follows, Hz (none: the simulated one).
+    external_hz: Option<f64>,
     fault: Option<u32>,
     drills: Vec<Drill>,
     /// Drive faults drilled and not yet taken by the drives: (axis, error code).
@@ -180,6 +182,7 @@ impl Devices {
             running: false,
             setpoint_hz: params.converter.rated_hz,
             frequency_hz: 0.0,
+            external_hz: None,
             fault: None,
             drills: Vec::new(),
             tick: 0,
@@ -279,13 +282,25 @@ impl Devices {
     /// Sets outputs; the reply's status in words on a refusal.
     pub fn io_request(&mut self, request: &IoRequest) -> Result<(), String> {
         let outputs = request.apply_to(self.outputs)?;
+        self.follow_outputs(outputs);
+        Ok(())
+    }
+
+    /// Drives the outputs: a request's, or those a real I/O module reads back (the valve's
+    /// spool stays where its last coil put it).
+    pub fn follow_outputs(&mut self, outputs: u32) {
         if outputs & IoOutput::GripperClose.bit() != 0 {
             self.gripper_closing = true;
         } else if outputs & IoOutput::GripperOpen.bit() != 0 {
             self.gripper_closing = false;
         }
         self.outputs = outputs;
-        Ok(())
+    }
+
+    /// The output frequency of a real converter: the belt runs at it from now on.
+    pub fn follow_belt(&mut self, frequency_hz: f64) {
+        self.external_hz = Some(frequency_hz);
+        self.frequency_hz = frequency_hz;
     }
 
     /// Runs, stops, sets or resets the converter; the refusal in words.
@@ -479,6 +494,11 @@ impl Devices {
                 self.pressed_until[button] = tick + self.params.feeder.start_press_ms;
             }
             self.press_at = waiting.then_some(tick + 1000);
+        }
+        // A real converter's frequency is what it reports.
+        if let Some(hz) = self.external_hz {
+            self.frequency_hz = hz;
+            return;
         }
         // The converter ramps to its set-point while running, coasts to 0 otherwise.
         let c = &self.params.converter;

@@ -220,8 +220,16 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         })
     };
     let mask = args.serve.iter().fold(0, |mask, device| mask | device.served_bit());
-    let mut served =
-        Served { wrench: None, sensor: None, scanner: None, io: None, belt: None, start_scanner };
+    let mut served = Served {
+        wrench: None,
+        sensor: None,
+        scanner: None,
+        io: None,
+        belt: None,
+        follow_io: None,
+        follow_belt: None,
+        start_scanner,
+    };
     served.set(&rt.node, mask)?;
 
     let mut world = if args.machine_ready {
@@ -293,6 +301,11 @@ struct Served {
     scanner: Option<ScannerThread>,
     io: Option<(StatePort<IoState>, Server<IoRequest, DeviceReply>)>,
     belt: Option<(StatePort<BeltState>, Server<BeltRequest, DeviceReply>)>,
+    /// The states of the I/O module and the converter another driver serves (hardware): the
+    /// simulated machine follows them (the valves drive its cylinders, the belt runs at the
+    /// converter's frequency).
+    follow_io: Option<sandcell_ipc::port::Receiver<IoState>>,
+    follow_belt: Option<sandcell_ipc::port::Receiver<BeltState>>,
     start_scanner: ScannerFactory,
 }
 
@@ -310,16 +323,24 @@ impl Served {
         }
         let io = mask & served_devices::IO != 0;
         if io && self.io.is_none() {
+            self.follow_io = None;
             self.io = Some((StatePort::new(IO_STATE.sender(node)?), IO_COMMAND.server(node)?));
         } else if !io {
             self.io = None;
+            if self.follow_io.is_none() {
+                self.follow_io = Some(IO_STATE.receiver(node, 4)?);
+            }
         }
         let belt = mask & served_devices::BELT != 0;
         if belt && self.belt.is_none() {
+            self.follow_belt = None;
             let port = StatePort::new(BELT_STATE.sender(node)?);
             self.belt = Some((port, BELT_COMMAND.server(node)?));
         } else if !belt {
             self.belt = None;
+            if self.follow_belt.is_none() {
+                self.follow_belt = Some(BELT_STATE.receiver(node, 4)?);
+            }
         }
         let scanner = mask & served_devices::SCANNER != 0;
         if scanner && self.scanner.is_none() {
@@ -732,6 +753,25 @@ fn serve(
                 (a.flags, a.setpoint_hz.to_bits()) != (b.flags, b.setpoint_hz.to_bits())
             })?;
             server.reply(&request, DeviceReply { request_id: asked.request_id, status })?;
+        }
+    }
+    if let Some(states) = &served.follow_io {
+        let mut newest = None;
+        while let Some(sample) = states.receive()? {
+            newest = Some(*sample.payload());
+        }
+        // Outputs read back while the module answers; nothing is known of them otherwise.
+        if let Some(io) = newest.filter(|io| io.link() == Some(sandcell_ipc::msg::IoLink::Ok)) {
+            world.follow_io_outputs(io.outputs);
+        }
+    }
+    if let Some(states) = &served.follow_belt {
+        let mut newest = None;
+        while let Some(sample) = states.receive()? {
+            newest = Some(*sample.payload());
+        }
+        if let Some(belt) = newest.filter(|b| !b.no_reply()) {
+            world.follow_belt(belt.frequency_hz);
         }
     }
     while let Some(request) = drills.receive()? {

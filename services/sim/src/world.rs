@@ -303,6 +303,17 @@ impl World {
         self.devices.belt_request(request)
     }
 
+    /// The I/O module is a real one (another driver serves it): its outputs, as it reads them
+    /// back, drive the simulated valves.
+    pub fn follow_io_outputs(&mut self, outputs: u32) {
+        self.devices.follow_outputs(outputs);
+    }
+
+    /// The converter is a real one: the belt runs at its output frequency.
+    pub fn follow_belt(&mut self, frequency_hz: f64) {
+        self.devices.follow_belt(frequency_hz);
+    }
+
     /// Arms a drill (the surroundings: air, emergency stop, door, feeder, faults).
     pub fn drill(&mut self, request: &SimRequest) -> Result<(), String> {
         if SimOp::from_code(request.op) == Some(SimOp::DriveFault)

@@ -10,6 +10,10 @@
 //!   confirm, a belt that does not reach speed: the job pauses with the reason.
 //! - The converter faulting while the object touches the belt: the robot retracts, then a safe
 //!   stop; the fault is reset on recovery and the face done again.
+//! - The I/O module or the converter lost (its driver has no reply from it): in contact a safe
+//!   stop, recovered once it answers again; at rest the job waits for it where it needs it and
+//!   says why. While the I/O module is lost its inputs are not known, so the safety watch
+//!   takes none of them (the safety circuit itself still cuts the drives' torque).
 //!
 //! Every wait here is measured in cell time (the I/O module's and the belt's stamps), so a
 //! loaded machine in lockstep waits as long in cell time as an idle one.
@@ -18,7 +22,8 @@ use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 use sandcell_ipc::msg::{
-    BeltOp, BeltRequest, BeltState, IoInput, IoOutput, IoRequest, IoState, JobState as State,
+    BeltOp, BeltRequest, BeltState, IoInput, IoLink, IoOutput, IoRequest, IoState,
+    JobState as State,
 };
 
 use super::safety::{SafetyCause, SafetyLatch};
@@ -42,9 +47,12 @@ impl Cell {
             match self.io_states.receive() {
                 Ok(Some(sample)) => {
                     let io = *sample.payload();
-                    self.io_pressed |= io.inputs & BUTTONS;
-                    self.watch_pressed |= io.inputs & BUTTONS;
-                    self.io_dropped |= !io.inputs & SAFETY;
+                    // The last inputs read, repeated while the module does not answer: no news.
+                    if io.link() == Some(IoLink::Ok) {
+                        self.io_pressed |= io.inputs & BUTTONS;
+                        self.watch_pressed |= io.inputs & BUTTONS;
+                        self.io_dropped |= !io.inputs & SAFETY;
+                    }
                     self.last_io = Some(io);
                 }
                 Ok(None) => break,
@@ -59,9 +67,67 @@ impl Cell {
         }
     }
 
+    /// The I/O module or the converter whose driver has no reply from it, with the reason in
+    /// words (the driver's own, from its heartbeat, where it gave one).
+    pub(super) fn device_lost(&self) -> Option<(Role, String)> {
+        let io = self.last_io.is_some_and(|io| io.link() != Some(IoLink::Ok));
+        let belt = self.last_belt.is_some_and(|b| b.no_reply());
+        let (role, what) = match (io, belt) {
+            (true, _) => (Role::Io, "the I/O module does not answer its driver"),
+            (false, true) => (Role::Belt, "the belt's converter does not answer its driver"),
+            (false, false) => return None,
+        };
+        let service = self.service_of(role);
+        let why = self
+            .manager
+            .status(&service)
+            .map(|s| s.reason)
+            .filter(|reason| !reason.is_empty())
+            .map_or_else(|| what.to_owned(), |reason| format!("{what}: {reason}"));
+        Some((role, why))
+    }
+
+    /// Waits, saying why in the cell state, while a device the job needs does not answer.
+    pub(super) fn wait_device(&mut self, role: Role) -> StepResult<()> {
+        let mut announced = false;
+        loop {
+            self.refresh_machine();
+            match self.device_lost() {
+                Some((lost, why)) if lost == role => {
+                    if !announced {
+                        announced = true;
+                        self.incident(&self.service_of(role), &format!("waiting: {why}"));
+                        self.emit(report::Event::DeviceWaiting { why: why.clone() });
+                    }
+                    self.device_waiting = Some(format!(
+                        "waiting: {why}; check its power, its network cable and its address"
+                    ));
+                    self.pause_slice()?;
+                }
+                _ => break,
+            }
+        }
+        if announced {
+            self.device_waiting = None;
+            self.emit(report::Event::DeviceBack { device: self.service_of(role) });
+        }
+        Ok(())
+    }
+
     /// The safety circuit between two slices: an interrupt when it stops or pauses the cell.
     pub(super) fn watch_machine(&mut self) -> StepResult<()> {
         self.refresh_machine();
+        if let Some((role, why)) = self.device_lost() {
+            let state = self.job.state();
+            // In contact the back plate and the belt must be known: a safe stop. Elsewhere the
+            // job waits for the device where it next needs it.
+            if self.safety.is_none() && in_contact(state) && !self.job.is_finished() {
+                return Err(self.lost(role, None, &why));
+            }
+            if role == Role::Io {
+                return Ok(());
+            }
+        }
         let Some(io) = self.last_io else { return Ok(()) };
         let dropped = std::mem::take(&mut self.io_dropped);
         let pressed = std::mem::take(&mut self.watch_pressed);
@@ -112,7 +178,7 @@ impl Cell {
     /// its light: the chain opened, the drives lost their torque).
     pub(super) fn safety_cause_now(&mut self) -> Option<SafetyCause> {
         self.refresh_machine();
-        let io = self.last_io?;
+        let io = self.last_io.filter(|io| io.link() == Some(IoLink::Ok))?;
         let lost = |input: IoInput| !io.input(input) || self.io_dropped & input.bit() != 0;
         if lost(IoInput::EstopClosed) {
             Some(SafetyCause::EmergencyStop)
@@ -218,6 +284,7 @@ impl Cell {
 
     /// Sets outputs of the I/O module.
     fn set_outputs(&mut self, outputs: &[(IoOutput, bool)]) -> StepResult<()> {
+        self.wait_device(Role::Io)?;
         let request = IoRequest::set(self.request_id(), outputs);
         let reply = self.call(Role::Io, &Rc::clone(&self.io), request, Duration::from_secs(10))?;
         self.check_ok(&self.service_of(Role::Io), &reply.status)
@@ -225,6 +292,7 @@ impl Cell {
 
     /// Sends a request to the belt's converter.
     fn belt_command(&mut self, op: BeltOp, setpoint_hz: f64) -> StepResult<()> {
+        self.wait_device(Role::Belt)?;
         let request =
             BeltRequest { request_id: self.request_id(), setpoint_hz, op: op.code(), reserved: 0 };
         let reply =
@@ -250,12 +318,19 @@ impl Cell {
     /// Waits until `done` holds for the I/O module's state, at most `limit_ms` of cell time
     /// (and, should cell time stand still, 30 s of wall time more); false when it did not.
     fn wait_io(&mut self, limit_ms: u64, done: impl Fn(&IoState, u32) -> bool) -> StepResult<bool> {
-        let start = self.io_now()?.stamp.cell_time_ns;
-        let wall = Instant::now() + Duration::from_millis(limit_ms) + Duration::from_secs(30);
+        let mut start = self.io_now()?.stamp.cell_time_ns;
+        let mut wall = Instant::now() + Duration::from_millis(limit_ms) + Duration::from_secs(30);
         self.io_pressed = 0;
         loop {
             // The buttons pressed since the wait began, however briefly.
             self.refresh_machine();
+            if self.device_lost().is_some_and(|(role, _)| role == Role::Io) {
+                // The time without the module does not count against the wait.
+                self.wait_device(Role::Io)?;
+                start = self.io_now()?.stamp.cell_time_ns;
+                wall = Instant::now() + Duration::from_millis(limit_ms) + Duration::from_secs(30);
+                continue;
+            }
             let io = self.last_io.unwrap_or_default();
             if done(&io, self.io_pressed) {
                 return Ok(true);
@@ -389,7 +464,7 @@ impl Cell {
     pub(super) fn prepare_contact(&mut self) -> StepResult<()> {
         self.start_belt()?;
         let limits = self.config.machine;
-        let start = self.belt_started_ns;
+        let mut start = self.belt_started_ns;
         let deadline_ns = limits.belt_start_timeout_ms * 1_000_000;
         let wall = Instant::now() + Duration::from_millis(limits.belt_start_timeout_ms) * 4;
         let mut first: Option<u64> = None;
@@ -402,6 +477,11 @@ impl Cell {
                 self.pause_slice()?;
                 continue;
             };
+            if belt.no_reply() {
+                self.wait_device(Role::Belt)?;
+                (start, first) = (None, None);
+                continue;
+            }
             let now = belt.stamp.cell_time_ns;
             let since = start.or(first).unwrap_or(now);
             first.get_or_insert(now);

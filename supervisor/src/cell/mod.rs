@@ -174,6 +174,8 @@ pub(crate) struct Cell {
     held: Option<String>,
     /// A converter fault met in contact, reset on recovery.
     belt_fault: Option<u32>,
+    /// What the job waits for while a device's driver has no reply from it.
+    device_waiting: Option<String>,
     /// Cell time the belt was told to run, until it is at speed.
     belt_started_ns: Option<u64>,
     /// A segment is being executed (the robot moves).
@@ -244,6 +246,7 @@ impl Cell {
             safety: None,
             held: None,
             belt_fault: None,
+            device_waiting: None,
             belt_started_ns: None,
             moving: false,
             reporter,

@@ -51,6 +51,7 @@ impl Cell {
                     .or(self.wrong_part.as_deref())
                     .or(self.held.as_deref())
                     .or(self.safety.as_ref().map(|s| s.waiting.as_str()))
+                    .or(self.device_waiting.as_deref())
                     .unwrap_or(self.job.reason()),
             ),
             io_inputs: self.last_io.map_or(0, |io| io.inputs),
@@ -58,8 +59,10 @@ impl Cell {
             belt_flags: self.last_belt.map_or(0, |b| b.flags),
             belt_fault_code: self.last_belt.map_or(0, |b| b.fault_code),
             belt_frequency_hz: self.last_belt.map_or(0.0, |b| b.frequency_hz),
-            machine_known: self.last_io.map_or(0, |_| machine_known::IO)
-                | self.last_belt.map_or(0, |_| machine_known::BELT),
+            machine_known: self.last_io.map_or(0, |io| {
+                let no_reply = io.link() != Some(sandcell_ipc::msg::IoLink::Ok);
+                machine_known::IO | if no_reply { machine_known::IO_NO_REPLY } else { 0 }
+            }) | self.last_belt.map_or(0, |_| machine_known::BELT),
             ..CellState::default()
         };
         let statuses = self.manager.statuses();
@@ -229,6 +232,18 @@ impl Cell {
                 "the robot is not swapped while the cell runs (its drives hold the part): stop \
                  the cell, change devices.robot.backend and run it again"
                     .to_owned(),
+            ));
+        }
+        if matches!(device, Device::Io | Device::Belt) {
+            return Err((
+                ReplyCode::InvalidRequest,
+                format!(
+                    "the {} keeps the backend of the cell config while the cell runs (one Modbus \
+                     driver serves the I/O module and the converter together): stop the cell, \
+                     change devices.{}.backend and run it again",
+                    device.name(),
+                    device.name()
+                ),
             ));
         }
         let hardware = match device {

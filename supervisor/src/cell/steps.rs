@@ -407,6 +407,9 @@ impl Cell {
             return Ok(false);
         }
         self.wait_all_ready()?;
+        // A device lost in contact (the I/O module, the converter) answers again first.
+        self.wait_device(Role::Io)?;
+        self.wait_device(Role::Belt)?;
         self.wait_contact_released()?;
         self.reset_belt_fault()?;
         self.after_contact()?;

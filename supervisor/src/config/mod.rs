@@ -19,7 +19,7 @@ mod digest;
 mod machine;
 mod services;
 
-pub use devices::{Backend, DeviceConfig, DeviceSettings, Devices, IoChannels};
+pub use devices::{Backend, DeviceConfig, DeviceSettings, Devices};
 pub use digest::{CellDigest, FileDigest};
 pub use machine::MachineConfig;
 pub use services::{BUILTINS, REQUIRED_ROLES, RestartPolicy, ServiceConfig};
@@ -297,7 +297,7 @@ impl CellConfig {
                 "robot" => &[Backend::Sim, Backend::Ethercat],
                 "sensor" => &[Backend::Sim, Backend::Netft],
                 "scanner" => &[Backend::Sim, Backend::Files],
-                _ => &[Backend::Sim],
+                _ => &[Backend::Sim, Backend::Modbus],
             };
             if !allowed.contains(&config.backend) {
                 let names: Vec<&str> = allowed.iter().map(|b| b.name()).collect();
@@ -314,6 +314,7 @@ impl CellConfig {
                 (Backend::Ethercat, &config.ethercat),
                 (Backend::Netft, &config.netft),
                 (Backend::Files, &config.files),
+                (Backend::Modbus, &config.modbus),
             ] {
                 if table.is_some() && !allowed.contains(&backend) {
                     return bad(
@@ -340,18 +341,6 @@ impl CellConfig {
                 };
                 return bad(&key, hint);
             }
-        }
-        for (device, config) in self.devices.all() {
-            if device != "io" && (config.inputs.is_some() || config.outputs.is_some()) {
-                let which = if config.inputs.is_some() { "inputs" } else { "outputs" };
-                return bad(
-                    &format!("devices.{device}.{which}"),
-                    format!("the {device} has no I/O channels: they belong to [devices.io]"),
-                );
-            }
-        }
-        if let Err((key, message)) = self.devices.io.io_channels("devices.io") {
-            return bad(&key, message);
         }
         if let Err((key, message)) = self.machine.check() {
             return bad(&key, message);
@@ -476,6 +465,24 @@ impl CellConfig {
                 }
                 Ok(DeviceSettings::Files(folder))
             }
+            Backend::Modbus => {
+                let table = config.modbus.clone().ok_or_else(|| {
+                    format!(
+                        "missing: the {device}'s Modbus endpoint and register map (address, \
+                         unit, and its points; cells/modbus.toml is an example)"
+                    )
+                })?;
+                let text = toml::to_string(&table).map_err(|e| e.to_string())?;
+                let key = format!("devices.{device}.modbus");
+                let checked = match device {
+                    "io" => sandcell_modbus::config::IoMap::parse(&text, &key).map(|_| ()),
+                    _ => sandcell_modbus::config::BeltMap::parse(&text, &key).map(|_| ()),
+                };
+                checked.map(|()| DeviceSettings::Modbus(text)).map_err(|e| match e {
+                    sandcell_modbus::config::ConfigError::Invalid { message, .. } => message,
+                    other => other.to_string(),
+                })
+            }
             Backend::Sim => Ok(DeviceSettings::Sim),
         }
     }
@@ -585,9 +592,10 @@ impl CellConfig {
                         .map(drop)
                         .map_err(|e| format!("{}: {e}", path.display()))
                     }),
-                Some(driver @ ("netft" | "ethercat" | "scanner-files")) => Err(format!(
+                Some(driver @ ("netft" | "ethercat" | "scanner-files" | "modbus")) => Err(format!(
                     "the {driver} driver takes its settings from its device (devices.robot.ethercat, \
-                     devices.sensor.netft, devices.scanner.files)"
+                     devices.sensor.netft, devices.scanner.files, devices.io.modbus, \
+                     devices.belt.modbus)"
                 )),
                 Some(other) => Err(format!("the {other} service has no config file")),
                 None => std::fs::metadata(&path)
@@ -615,7 +623,6 @@ impl ConfigError {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use sandcell_ipc::msg::IoInput;
 
     const MINIMAL: &str = r#"
         [batch]
@@ -723,38 +730,39 @@ mod tests {
     }
 
     #[test]
-    fn the_machine_limits_and_the_io_channels_are_checked_naming_the_key() {
+    fn the_machine_limits_and_the_modbus_maps_are_checked_naming_the_key() {
         let config = check(&minimal()).unwrap();
         assert_eq!(config.machine, MachineConfig::default());
         assert_eq!(config.devices.io.backend, Backend::Sim);
-        let channels = config.devices.io.io_channels("devices.io").unwrap();
-        assert_eq!(channels.inputs, (0..IoInput::ALL.len()).collect::<Vec<_>>());
-        let io = |inputs: &str| {
-            format!("{}\n[devices.io]\nbackend = \"sim\"\ninputs = [{inputs}]\n", minimal())
-        };
-        let all: Vec<String> = IoInput::ALL.iter().map(|i| format!("{:?}", i.name())).collect();
-        // A spare channel first, the inputs after it.
-        let spare = check(&io(&format!("\"\", {}", all.join(", ")))).unwrap();
-        let channels = spare.devices.io.io_channels("devices.io").unwrap();
-        assert_eq!(channels.inputs[0], 1);
-        let mut twice = all.clone();
-        twice[3] = "\"gripper_closed\"".to_owned();
-        let error = check(&io(&twice.join(", "))).unwrap_err();
-        assert!(
-            error.contains("devices.io.inputs")
-                && error.contains("gripper_closed is named twice, on channels 0 and 3"),
-            "{error}"
+        // The example cell with its I/O module and converter on Modbus.
+        let example = std::fs::read_to_string(base().join("modbus.toml")).unwrap();
+        let modbus = check(&example).unwrap();
+        assert_eq!(modbus.devices.io.backend, Backend::Modbus);
+        let settings =
+            modbus.device_settings("belt", &modbus.devices.belt, Backend::Modbus).unwrap();
+        assert!(matches!(settings, DeviceSettings::Modbus(text) if text.contains("control-word")));
+        let cases = [
+            ("gripper_closed = {", "gripper_shut = {", "devices.io.modbus"),
+            ("fault-code = { register = 400 }", "fault-code = { register = 50 }", "status-word"),
+            ("[services.modbus]\nbuiltin = \"modbus\"\n", "", "add [services.io]"),
+        ];
+        for (from, to, expected) in cases {
+            assert!(example.contains(from), "{from}");
+            let error = check(&example.replacen(from, to, 1)).unwrap_err();
+            assert!(error.contains(expected), "{to:?}: {error}");
+        }
+        let no_map = format!(
+            "{}\n[devices.io]\nbackend = \"modbus\"\n[services.modbus]\nbuiltin = \"modbus\"\n",
+            minimal()
         );
-        let unknown = check(&io("\"gripper_shut\"")).unwrap_err();
-        assert!(unknown.contains("devices.io.inputs[0]") && unknown.contains("gripper_shut"));
-        let missing = check(&io(&all[..4].join(", "))).unwrap_err();
-        assert!(missing.contains("air_ok is on no channel"), "{missing}");
-        let outputs = minimal().replacen(
+        let error = check(&no_map).unwrap_err();
+        assert!(error.contains("devices.io.modbus") && error.contains("missing"), "{error}");
+        let robot = minimal().replacen(
             "[devices.robot]\nbackend = \"sim\"",
-            "[devices.robot]\nbackend = \"sim\"\noutputs = []",
+            "[devices.robot]\nbackend = \"modbus\"",
             1,
         );
-        assert!(check(&outputs).unwrap_err().contains("devices.robot.outputs"));
+        assert!(check(&robot).unwrap_err().contains("cannot serve the robot"));
         for (key, value, expected) in [
             ("gripper-timeout-ms", "0", "machine.gripper-timeout-ms"),
             ("back-plate-timeout-ms", "0", "machine.back-plate-timeout-ms"),

@@ -7,8 +7,17 @@ use std::time::Duration;
 use serde::Deserialize;
 
 /// The services built into the `sandcell` binary, as `builtin = "…"` names them.
-pub const BUILTINS: &[&str] =
-    &["sim", "modeler", "planner", "controller", "inspector", "netft", "ethercat", "scanner-files"];
+pub const BUILTINS: &[&str] = &[
+    "sim",
+    "modeler",
+    "planner",
+    "controller",
+    "inspector",
+    "netft",
+    "ethercat",
+    "scanner-files",
+    "modbus",
+];
 
 /// The roles the job needs a service for.
 pub const REQUIRED_ROLES: &[&str] = &["modeler", "planner", "controller", "inspector"];
