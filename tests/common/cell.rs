@@ -19,13 +19,20 @@ impl CellDir {
 
     /// The quick cell with its config text changed by `edit`.
     pub fn with(tag: &str, edit: impl FnOnce(String) -> String) -> Self {
+        Self::from_config(tag, "cells/quick.toml", edit)
+    }
+
+    /// The cell config `file` of the repository (a copy of the quick cell's layout) with its
+    /// text changed by `edit`.
+    pub fn from_config(tag: &str, file: &str, edit: impl FnOnce(String) -> String) -> Self {
         let dir = std::env::temp_dir().join(format!("sandcell-cell-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(repo.join("cells/quick.toml"))
+        let text = std::fs::read_to_string(repo.join(file))
             .unwrap()
             .replace("\"../target/cell-quick\"", &format!("{:?}", dir.join("state")))
+            .replace("\"../target/cell-modbus\"", &format!("{:?}", dir.join("state")))
             .replace("\"../objects/", &format!("\"{}/objects/", repo.display()))
             .replace("\"quick/", &format!("\"{}/cells/quick/", repo.display()));
         std::fs::write(dir.join("cell.toml"), edit(text)).unwrap();

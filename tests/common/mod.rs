@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 pub mod cell;
+pub mod modbus;
 pub mod netns;
 pub mod stray;
 
