@@ -22,6 +22,7 @@
 mod command_gate;
 mod heartbeat;
 mod logging;
+mod readable;
 mod realtime;
 
 use std::sync::Arc;
@@ -32,6 +33,7 @@ use iceoryx2::prelude::{NodeBuilder, NodeName, SignalHandlingMode, ipc};
 pub use command_gate::{CommandGate, PublisherCount};
 pub use heartbeat::{HEARTBEAT_PERIOD, HeartbeatSender};
 pub use logging::{LOG_ENV, init_logging, init_logging_to_file};
+pub use readable::wait_readable;
 pub use realtime::{RealtimeConfig, RealtimeStatus, enable_realtime, normal_scheduling};
 
 pub use crate::clock::{CellClock, ClockMode, Tick, Ticker, mono_now_ns};

@@ -10,11 +10,11 @@
 use std::collections::VecDeque;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
-use std::os::fd::AsRawFd;
 use std::time::{Duration, Instant};
 
 use rmodbus::ModbusProto;
 use rmodbus::client::ModbusRequest;
+use sandcell_ipc::runtime::wait_readable;
 
 use crate::config::Endpoint;
 
@@ -354,7 +354,10 @@ fn read_exact_by(
     let mut filled = 0;
     while filled < buf.len() {
         let left = deadline.saturating_duration_since(Instant::now());
-        if !readable(stream, left).map_err(|e| ReadError::Io(e.to_string()))? {
+        if !wait_readable(stream, left).map_err(|e| ReadError::Io(e.to_string()))? {
+            if Instant::now() < deadline {
+                continue; // a signal: wait again for the time left
+            }
             return Err(ReadError::Timeout { partial: partial || filled > 0 });
         }
         match stream.read(&mut buf[filled..]) {
@@ -365,22 +368,6 @@ fn read_exact_by(
         }
     }
     Ok(())
-}
-
-/// Waits until `stream` can be read or `timeout` passes (a signal: looked at again).
-fn readable(stream: &TcpStream, timeout: Duration) -> std::io::Result<bool> {
-    let mut fd = libc::pollfd { fd: stream.as_raw_fd(), events: libc::POLLIN, revents: 0 };
-    let spec = libc::timespec {
-        tv_sec: timeout.as_secs() as libc::time_t,
-        tv_nsec: timeout.subsec_nanos() as libc::c_long,
-    };
-    // SAFETY: one valid pollfd for the duration of the call, a valid timespec, no signal mask.
-    let ready = unsafe { libc::ppoll(&mut fd, 1, &spec, core::ptr::null()) };
-    if ready < 0 {
-        let error = std::io::Error::last_os_error();
-        return if error.kind() == ErrorKind::Interrupted { Ok(true) } else { Err(error) };
-    }
-    Ok(ready > 0)
 }
 
 fn resolve(address: &str) -> Result<SocketAddr, String> {

@@ -240,26 +240,36 @@ impl ModbusConfig {
     }
 }
 
-impl IoMap {
-    /// Parses and checks one device's table (`[devices.io.modbus]`); errors name `key`.
-    pub fn parse(text: &str, key: &str) -> Result<Self, ConfigError> {
-        let invalid = |message: String| ConfigError::Invalid { origin: key.into(), message };
-        let map: Self = toml::from_str(text).map_err(|e| invalid(e.to_string()))?;
-        map.check().map_err(invalid)?;
-        Ok(map)
-    }
+/// A device map's endpoint and its parsing, the same for both maps.
+macro_rules! device_map {
+    ($map:ty, $table:literal) => {
+        impl $map {
+            #[doc = concat!("Parses and checks one device's table (`", $table, "`); errors name `key`.")]
+            pub fn parse(text: &str, key: &str) -> Result<Self, ConfigError> {
+                let invalid = |message: String| ConfigError::Invalid { origin: key.into(), message };
+                let map: Self = toml::from_str(text).map_err(|e| invalid(e.to_string()))?;
+                map.check().map_err(invalid)?;
+                Ok(map)
+            }
 
-    /// The endpoint.
-    pub fn endpoint(&self) -> Endpoint {
-        Endpoint {
-            address: self.address.clone(),
-            unit: self.unit,
-            poll_ms: self.poll_ms,
-            timeout_ms: self.timeout_ms,
-            lost_after_polls: self.lost_after_polls,
+            /// The endpoint.
+            pub fn endpoint(&self) -> Endpoint {
+                Endpoint {
+                    address: self.address.clone(),
+                    unit: self.unit,
+                    poll_ms: self.poll_ms,
+                    timeout_ms: self.timeout_ms,
+                    lost_after_polls: self.lost_after_polls,
+                }
+            }
         }
-    }
+    };
+}
 
+device_map!(IoMap, "[devices.io.modbus]");
+device_map!(BeltMap, "[devices.belt.modbus]");
+
+impl IoMap {
     /// Every input with its point, in the inputs' code order.
     pub fn input_points(&self) -> Vec<(IoInput, InputPoint)> {
         IoInput::ALL.iter().filter_map(|i| self.inputs.get(i.name()).map(|p| (*i, *p))).collect()
@@ -318,25 +328,6 @@ impl IoMap {
 }
 
 impl BeltMap {
-    /// Parses and checks one device's table (`[devices.belt.modbus]`); errors name `key`.
-    pub fn parse(text: &str, key: &str) -> Result<Self, ConfigError> {
-        let invalid = |message: String| ConfigError::Invalid { origin: key.into(), message };
-        let map: Self = toml::from_str(text).map_err(|e| invalid(e.to_string()))?;
-        map.check().map_err(invalid)?;
-        Ok(map)
-    }
-
-    /// The endpoint.
-    pub fn endpoint(&self) -> Endpoint {
-        Endpoint {
-            address: self.address.clone(),
-            unit: self.unit,
-            poll_ms: self.poll_ms,
-            timeout_ms: self.timeout_ms,
-            lost_after_polls: self.lost_after_polls,
-        }
-    }
-
     /// The registers by their keys, in the map's order.
     pub fn registers(&self) -> [(&'static str, u16); 5] {
         [

@@ -14,7 +14,7 @@ use sandcell_ipc::msg::{
     DeviceOp, DeviceReply, DeviceRequest, ReplyCode, ReplyStatus, ServiceState,
 };
 use sandcell_ipc::port::Request as IpcRequest;
-use sandcell_ipc::runtime::{Runtime, RuntimeOptions, mono_now_ns};
+use sandcell_ipc::runtime::{Runtime, RuntimeOptions, mono_now_ns, wait_readable};
 use sandcell_ipc::services::{SENSOR_COMMAND, SENSOR_STATUS, WRENCH};
 
 use crate::config::NetFtConfig;
@@ -197,25 +197,6 @@ fn drive(rt: &mut Runtime, socket: &UdpSocket, config: &NetFtConfig) -> anyhow::
         rt.heartbeat.beat_if_due(now)?;
     }
     Ok(())
-}
-
-/// Waits until the socket has a datagram or `timeout` passes. `ppoll` keeps the timeout to the
-/// microsecond (a socket's receive timeout is rounded up to the kernel's tick, 4 ms here,
-/// longer than the silence limit). A signal ends the wait early (false).
-fn wait_readable(socket: &UdpSocket, timeout: Duration) -> std::io::Result<bool> {
-    use std::os::fd::AsRawFd;
-    let mut fd = libc::pollfd { fd: socket.as_raw_fd(), events: libc::POLLIN, revents: 0 };
-    let spec = libc::timespec {
-        tv_sec: timeout.as_secs() as libc::time_t,
-        tv_nsec: timeout.subsec_nanos() as libc::c_long,
-    };
-    // SAFETY: one valid pollfd for the duration of the call, a valid timespec, no signal mask.
-    let ready = unsafe { libc::ppoll(&mut fd, 1, &spec, core::ptr::null()) };
-    if ready < 0 {
-        let error = std::io::Error::last_os_error();
-        return if error.kind() == ErrorKind::Interrupted { Ok(false) } else { Err(error) };
-    }
-    Ok(ready > 0)
 }
 
 fn log_change(change: &Change, address: &str) {

@@ -70,6 +70,11 @@ impl Cell {
     /// The I/O module or the converter whose driver has no reply from it, with the reason in
     /// words (the driver's own, from its heartbeat, where it gave one).
     pub(super) fn device_lost(&self) -> Option<(Role, String)> {
+        self.device_lost_why().map(|(role, why, _)| (role, why))
+    }
+
+    /// [`Self::device_lost`], and whether the reason is the driver's own.
+    fn device_lost_why(&self) -> Option<(Role, String, bool)> {
         let io = self.last_io.is_some_and(|io| io.link() != Some(IoLink::Ok));
         let belt = self.last_belt.is_some_and(|b| b.no_reply());
         let (role, what) = match (io, belt) {
@@ -78,23 +83,24 @@ impl Cell {
             (false, false) => return None,
         };
         let service = self.service_of(role);
-        let why = self
-            .manager
-            .status(&service)
-            .map(|s| s.reason)
-            .filter(|reason| !reason.is_empty())
-            .map_or_else(|| what.to_owned(), |reason| format!("{what}: {reason}"));
-        Some((role, why))
+        let reason = self.manager.status(&service).map(|s| s.reason).filter(|r| !r.is_empty());
+        Some(match reason {
+            Some(reason) => (role, format!("{what}: {reason}"), true),
+            None => (role, what.to_owned(), false),
+        })
     }
 
     /// Waits, saying why in the cell state, while a device the job needs does not answer.
     pub(super) fn wait_device(&mut self, role: Role) -> StepResult<()> {
         let mut announced = false;
+        let since = Instant::now();
         loop {
             self.refresh_machine();
-            match self.device_lost() {
-                Some((lost, why)) if lost == role => {
-                    if !announced {
+            match self.device_lost_why() {
+                Some((lost, why, own)) if lost == role => {
+                    // Journalled with the driver's reason: its heartbeat may come a moment
+                    // after the state that said the device is lost.
+                    if !announced && (own || since.elapsed() > Duration::from_secs(1)) {
                         announced = true;
                         self.incident(&self.service_of(role), &format!("waiting: {why}"));
                         self.emit(report::Event::DeviceWaiting { why: why.clone() });
