@@ -236,6 +236,12 @@ fn exceptions_slow_replies_and_a_wrong_map_are_named() {
         "{text}"
     );
     until(&io_states, "lost", Duration::from_secs(5), |s| s.link() == Some(IoLink::NoReply));
+    // A request meanwhile: not carried out, and said so as the device's absence.
+    let io = IO_COMMAND.client(&node).unwrap();
+    let request = IoRequest::set(1, &[(IoOutput::CycleLamp, true)]);
+    let reply: DeviceReply = io.call(request, Duration::from_secs(5)).unwrap();
+    assert_eq!(reply.status.code, ReplyCode::Unavailable.code(), "{:?}", reply.status);
+    assert!(reply.status.message.as_str().contains("lost after 3 missed polls"), "{reply:?}");
     devices.send("accept di 6");
     beat(&beats, "answering again", |b| b.fault.as_str().is_empty());
     until(&io_states, "back", Duration::from_secs(5), |s| s.link() == Some(IoLink::Ok));

@@ -25,6 +25,9 @@ wire_enum! {
         /// An input the request names (a cloud) is not here and cannot come any more;
         /// nothing was changed.
         Missing = 5 => "missing",
+        /// The device behind the service does not answer now (a fieldbus device lost or
+        /// slow); nothing is known to have changed: ask again once it answers.
+        Unavailable = 6 => "unavailable",
     }
 }
 

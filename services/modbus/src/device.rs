@@ -41,6 +41,34 @@ impl<T: Copy> Image<T> {
     }
 }
 
+/// Why a request was not carried out.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RequestError {
+    /// The request itself is wrong or does not fit the device's state (both gripper valves,
+    /// a set-point above the maximum, run while tripped); nothing was written.
+    Invalid(String),
+    /// The device did not answer (lost, a timeout, the connection): nothing is known to have
+    /// changed; ask again once it answers.
+    Unavailable(String),
+    /// The device answered but did not do it (an exception, a read-back that differs).
+    Failed(String),
+}
+
+impl RequestError {
+    /// The error of an exchange that was part of a request, with what it was for.
+    fn exchange(what: String, error: &ExchangeError) -> Self {
+        let text = format!("{what}: {error}");
+        if error.answered() { Self::Failed(text) } else { Self::Unavailable(text) }
+    }
+
+    /// The message.
+    pub fn message(&self) -> &str {
+        match self {
+            Self::Invalid(m) | Self::Unavailable(m) | Self::Failed(m) => m,
+        }
+    }
+}
+
 /// A change of a device's link, to log and report.
 #[derive(Debug, Clone, PartialEq)]
 pub enum LinkChange {
@@ -303,11 +331,12 @@ impl IoDevice {
 
     /// Sets the outputs a request asks for: outputs switched off first, then those switched on
     /// (a double-solenoid valve never sees both coils), then read back. The refusal in words.
-    pub fn set_outputs(&mut self, request: &IoRequest) -> Result<(), String> {
+    pub fn set_outputs(&mut self, request: &IoRequest) -> Result<(), RequestError> {
         let current = self.state.outputs;
-        let next = request.apply_to(current)?;
+        let next = request.apply_to(current).map_err(RequestError::Invalid)?;
         if self.health.lost() {
-            return Err(self.health.fault("the I/O module", self.address()).unwrap_or_default());
+            let fault = self.health.fault("the I/O module", self.address()).unwrap_or_default();
+            return Err(RequestError::Unavailable(fault));
         }
         let points = self.map.output_points();
         let changed = |on: bool| {
@@ -321,11 +350,14 @@ impl IoDevice {
             timed(&mut self.client, &mut self.health, |c| {
                 c.write_coils(point.coil, &[on != point.inverted])
             })
-            .map_err(|e| format!("{} (coil {}) not written: {e}", output.name(), point.coil))?;
+            .map_err(|e| {
+                let what = format!("{} (coil {}) not written", output.name(), point.coil);
+                RequestError::exchange(what, &e)
+            })?;
         }
-        let read = self
-            .read_outputs()
-            .map_err(|e| format!("the outputs written could not be read back: {e}"))?;
+        let read = self.read_outputs().map_err(|e| {
+            RequestError::exchange("the outputs written could not be read back".into(), &e)
+        })?;
         self.state.outputs = read;
         let wrong = (read ^ next) & request.mask;
         if wrong != 0 {
@@ -338,10 +370,10 @@ impl IoDevice {
                     format!("{} (written {wanted}, reads back {reads})", o.name())
                 })
                 .collect();
-            return Err(format!(
+            return Err(RequestError::Failed(format!(
                 "the I/O module did not take the outputs {}: check the terminal and its supply",
                 names.join(", ")
-            ));
+            )));
         }
         Ok(())
     }
@@ -449,20 +481,19 @@ impl BeltDevice {
 
     /// Runs, stops, sets or resets as asked, and confirms the written register by reading it
     /// back. The refusal in words.
-    pub fn request(&mut self, request: &BeltRequest) -> Result<(), String> {
-        let op = request.checked(self.map.max_hz)?;
+    pub fn request(&mut self, request: &BeltRequest) -> Result<(), RequestError> {
+        let op = request.checked(self.map.max_hz).map_err(RequestError::Invalid)?;
         if self.health.lost() {
-            return Err(self
-                .health
-                .fault("the belt's converter", self.address())
-                .unwrap_or_default());
+            let fault =
+                self.health.fault("the belt's converter", self.address()).unwrap_or_default();
+            return Err(RequestError::Unavailable(fault));
         }
         if op == BeltOp::Run
             && let Some(code) = self.state.fault()
         {
-            return Err(format!(
+            return Err(RequestError::Invalid(format!(
                 "the belt's converter has tripped (fault {code}): reset the fault first"
-            ));
+            )));
         }
         let words = self.map.control_word;
         let (register, value, key) = match op {
@@ -479,13 +510,18 @@ impl BeltDevice {
         };
         self.write(register, value, key)?;
         let read = timed(&mut self.client, &mut self.health, |c| c.read_holding(register, 1))
-            .map_err(|e| format!("{key} (holding register {register}) not read back: {e}"))?;
+            .map_err(|e| {
+                RequestError::exchange(
+                    format!("{key} (holding register {register}) not read back"),
+                    &e,
+                )
+            })?;
         if read.first() != Some(&value) {
-            return Err(format!(
+            return Err(RequestError::Failed(format!(
                 "the belt's converter did not take {key} = {value:#06x} (holding register \
                  {register} reads back {:?}): check its Modbus control source",
                 read.first()
-            ));
+            )));
         }
         // The state published next shows the request.
         match op {
@@ -497,9 +533,15 @@ impl BeltDevice {
         Ok(())
     }
 
-    fn write(&mut self, register: u16, value: u16, key: &str) -> Result<(), String> {
-        timed(&mut self.client, &mut self.health, |c| c.write_holding(register, value))
-            .map_err(|e| format!("{key} (holding register {register}) not written: {e}"))
+    fn write(&mut self, register: u16, value: u16, key: &str) -> Result<(), RequestError> {
+        timed(&mut self.client, &mut self.health, |c| c.write_holding(register, value)).map_err(
+            |e| {
+                RequestError::exchange(
+                    format!("{key} (holding register {register}) not written"),
+                    &e,
+                )
+            },
+        )
     }
 }
 

@@ -31,7 +31,7 @@ use sandcell_ipc::runtime::{Runtime, RuntimeOptions, mono_now_ns};
 use sandcell_ipc::services::{BELT_COMMAND, BELT_STATE, IO_COMMAND, IO_STATE};
 
 use crate::config::ModbusConfig;
-use crate::device::{BeltDevice, IoDevice, LinkChange};
+use crate::device::{BeltDevice, IoDevice, LinkChange, RequestError};
 
 /// Arguments of `sandcell service modbus`.
 #[derive(Debug, Args, Clone)]
@@ -64,6 +64,8 @@ struct Served<D, S: Wire + Debug, R: ZeroCopySend + Copy + Debug + 'static> {
     phase: Phase,
     next_poll: Instant,
     period: Duration,
+    /// Said once that the device is not reached yet.
+    warned: bool,
 }
 
 /// What the loop needs of a device, the same for both.
@@ -73,7 +75,7 @@ trait Device {
     fn check_points(&mut self) -> Result<Result<(), String>, crate::client::ExchangeError>;
     fn poll(&mut self) -> Option<LinkChange>;
     fn health(&mut self) -> &mut crate::device::Health;
-    fn handle(&mut self, request: &Self::Request) -> Result<(), String>;
+    fn handle(&mut self, request: &Self::Request) -> Result<(), RequestError>;
     fn request_id(request: &Self::Request) -> u64;
 }
 
@@ -91,7 +93,7 @@ impl Device for IoDevice {
     fn health(&mut self) -> &mut crate::device::Health {
         &mut self.health
     }
-    fn handle(&mut self, request: &IoRequest) -> Result<(), String> {
+    fn handle(&mut self, request: &IoRequest) -> Result<(), RequestError> {
         self.set_outputs(request)
     }
     fn request_id(request: &IoRequest) -> u64 {
@@ -113,7 +115,7 @@ impl Device for BeltDevice {
     fn health(&mut self) -> &mut crate::device::Health {
         &mut self.health
     }
-    fn handle(&mut self, request: &BeltRequest) -> Result<(), String> {
+    fn handle(&mut self, request: &BeltRequest) -> Result<(), RequestError> {
         self.request(request)
     }
     fn request_id(request: &BeltRequest) -> u64 {
@@ -176,7 +178,10 @@ where
                 }
                 Err(error) => {
                     let address = self.device.address().to_owned();
-                    tracing::debug!(device = self.name, %address, %error, "not reached yet");
+                    if !self.warned {
+                        self.warned = true;
+                        tracing::warn!(device = self.name, %address, %error, "not reached yet");
+                    }
                     self.device.health().note_unreached(error.to_string());
                     return Ok(None);
                 }
@@ -195,15 +200,21 @@ where
             let asked = *request.payload();
             let status = if self.phase == Phase::Checking {
                 ReplyStatus::error(
-                    ReplyCode::Failed,
+                    ReplyCode::Unavailable,
                     &format!("{} at {} not reached yet", self.name, self.device.address()),
                 )
             } else {
                 match self.device.handle(&asked) {
                     Ok(()) => ReplyStatus::ok(),
-                    Err(message) => {
-                        tracing::warn!(device = self.name, %message, "request refused");
-                        ReplyStatus::error(ReplyCode::Failed, &message)
+                    Err(error) => {
+                        let message = error.message();
+                        tracing::warn!(device = self.name, %message, "request not carried out");
+                        let code = match error {
+                            RequestError::Invalid(_) => ReplyCode::InvalidRequest,
+                            RequestError::Unavailable(_) => ReplyCode::Unavailable,
+                            RequestError::Failed(_) => ReplyCode::Failed,
+                        };
+                        ReplyStatus::error(code, message)
                     }
                 }
             };
@@ -235,6 +246,7 @@ pub fn run(args: ModbusArgs) -> anyhow::Result<()> {
                 phase: Phase::Checking,
                 next_poll: now,
                 period,
+                warned: false,
             })
         }
         None => None,
@@ -251,6 +263,7 @@ pub fn run(args: ModbusArgs) -> anyhow::Result<()> {
                 phase: Phase::Checking,
                 next_poll: now,
                 period,
+                warned: false,
             })
         }
         None => None,

@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 
 use sandcell_ipc::msg::{
     BeltOp, BeltRequest, BeltState, IoInput, IoLink, IoOutput, IoRequest, IoState,
-    JobState as State,
+    JobState as State, ReplyCode, ReplyStatus,
 };
 
 use super::safety::{SafetyCause, SafetyLatch};
@@ -290,20 +290,48 @@ impl Cell {
 
     /// Sets outputs of the I/O module.
     fn set_outputs(&mut self, outputs: &[(IoOutput, bool)]) -> StepResult<()> {
-        self.wait_device(Role::Io)?;
-        let request = IoRequest::set(self.request_id(), outputs);
-        let reply = self.call(Role::Io, &Rc::clone(&self.io), request, Duration::from_secs(10))?;
-        self.check_ok(&self.service_of(Role::Io), &reply.status)
+        let io = Rc::clone(&self.io);
+        self.device_call(Role::Io, |cell| {
+            let request = IoRequest::set(cell.request_id(), outputs);
+            cell.call(Role::Io, &io, request, Duration::from_secs(10)).map(|r| r.status)
+        })
     }
 
     /// Sends a request to the belt's converter.
     fn belt_command(&mut self, op: BeltOp, setpoint_hz: f64) -> StepResult<()> {
-        self.wait_device(Role::Belt)?;
-        let request =
-            BeltRequest { request_id: self.request_id(), setpoint_hz, op: op.code(), reserved: 0 };
-        let reply =
-            self.call(Role::Belt, &Rc::clone(&self.belt), request, Duration::from_secs(10))?;
-        self.check_ok(&self.service_of(Role::Belt), &reply.status)
+        let belt = Rc::clone(&self.belt);
+        self.device_call(Role::Belt, |cell| {
+            let request = BeltRequest {
+                request_id: cell.request_id(),
+                setpoint_hz,
+                op: op.code(),
+                reserved: 0,
+            };
+            cell.call(Role::Belt, &belt, request, Duration::from_secs(10)).map(|r| r.status)
+        })
+    }
+
+    /// A request to the I/O module or the converter, sent once the device answers its driver
+    /// and sent again while the driver replies that it does not (a request is an absolute
+    /// value: outputs, run, stop, a set-point, so a second one does no harm), for 10 s at most.
+    fn device_call(
+        &mut self,
+        role: Role,
+        mut send: impl FnMut(&mut Self) -> StepResult<ReplyStatus>,
+    ) -> StepResult<()> {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            self.wait_device(role)?;
+            let status = send(self)?;
+            if status.code() != Some(ReplyCode::Unavailable) {
+                return self.check_ok(&self.service_of(role), &status);
+            }
+            if Instant::now() > deadline {
+                let why = format!("its device does not answer: {}", status.message.as_str());
+                return Err(self.lost(role, None, &why));
+            }
+            self.pause_slice()?;
+        }
     }
 
     /// The newest I/O state, waiting (10 s at most) for the first.
