@@ -284,11 +284,9 @@ fn a_quick_batch_on_modbus_goes_on_after_the_server_is_killed_in_contact() {
     let mut supervisor = common::spawn(&domain, "supervisor", &["run", "--config", &config]);
 
     // In contact on the third face: the servers die.
-    let sanding =
-        until(&states, "sanding the third face", Duration::from_secs(300), |s: &CellState| {
-            s.state() == Some(JobState::Sanding) && faces_done(&cell.journal()).len() >= 2
-        });
-    assert!(sanding.state() == Some(JobState::Sanding));
+    until(&states, "sanding the third face", Duration::from_secs(300), |s: &CellState| {
+        s.state() == Some(JobState::Sanding) && faces_done(&cell.journal()).len() >= 2
+    });
     devices.kill();
     until(&io_states, "the module lost", Duration::from_secs(10), |s| {
         s.link() == Some(IoLink::NoReply)

@@ -144,7 +144,7 @@ impl Client {
         request
             .parse_bool(&reply, &mut bits)
             .map_err(|e| self.refused("read coils", first, count, e))?;
-        Ok(bits)
+        self.complete("read coils", first, count, bits)
     }
 
     /// Reads `count` discrete inputs from `first`.
@@ -158,7 +158,7 @@ impl Client {
             .exchange(what, first, count, |r, buf| r.generate_get_discretes(first, count, buf))?;
         let mut bits = Vec::with_capacity(usize::from(count));
         request.parse_bool(&reply, &mut bits).map_err(|e| self.refused(what, first, count, e))?;
-        Ok(bits)
+        self.complete(what, first, count, bits)
     }
 
     /// Reads `count` holding registers from `first`.
@@ -168,7 +168,7 @@ impl Client {
             self.exchange(what, first, count, |r, buf| r.generate_get_holdings(first, count, buf))?;
         let mut words = Vec::with_capacity(usize::from(count));
         request.parse_u16(&reply, &mut words).map_err(|e| self.refused(what, first, count, e))?;
-        Ok(words)
+        self.complete(what, first, count, words)
     }
 
     /// Writes consecutive coils from `first`.
@@ -199,6 +199,25 @@ impl Client {
     ) -> ExchangeError {
         self.drop_connection(format!("malformed reply ({error:?})"));
         ExchangeError::Malformed(format!("{what} {first}: {error:?}"))
+    }
+
+    /// The values of a read, if the reply holds as many as were asked; a shorter reply is
+    /// malformed (and the connection dropped), never a short image.
+    fn complete<T>(
+        &mut self,
+        what: &'static str,
+        first: u16,
+        count: u16,
+        values: Vec<T>,
+    ) -> Result<Vec<T>, ExchangeError> {
+        if values.len() == usize::from(count) {
+            return Ok(values);
+        }
+        self.drop_connection(format!("a reply with {} of {count} values", values.len()));
+        Err(ExchangeError::Malformed(format!(
+            "{what} {first}: {} values in the reply, {count} asked",
+            values.len()
+        )))
     }
 
     /// One request and its reply: (the request, for parsing; the reply's bytes).
