@@ -10,10 +10,12 @@
 //! - [`domain`]: isolation of one cell's (or one test's) resources from another's;
 //! - [`runtime`]: what every process shares: node, logging, shutdown, heartbeat, clock,
 //!   real-time scheduling;
-//! - [`owners`]: which process holds a network endpoint (a device one driver owns).
+//! - [`owners`]: which process holds a network endpoint (a device one driver owns);
+//! - [`describe`]: every message as JSON, codes as names (what tools print and what the
+//!   gateway sends off the PC).
 //!
 //! The modules form layers, each using only those below it: `msg`, `domain`, `clock` and
-//! `owners` at the bottom; `services` (plain data about `msg` types); `port` (opens `services`
+//! `owners` at the bottom; `describe` (on `msg`); `services` (plain data about `msg` types); `port` (opens `services`
 //! entries, stamps with `clock`); `runtime` (a process's node and heartbeat, on top of `port`);
 //! `nodes` and `testing`, on `domain` (and in their tests on `runtime`). `tests/import_graph.rs`
 //! keeps it so.
@@ -44,6 +46,7 @@
 //! ```
 
 pub mod clock;
+pub mod describe;
 pub mod domain;
 pub mod msg;
 pub mod nodes;

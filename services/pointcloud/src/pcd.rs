@@ -106,9 +106,27 @@ pub fn read_pcd(path: &Path) -> Result<Cloud, PcdError> {
 
 /// Writes a cloud with fields x y z intensity (f32) in the given encoding.
 pub fn write_pcd(path: &Path, cloud: &Cloud, encoding: Encoding) -> Result<(), PcdError> {
-    let to_io = |e: pcd_rs::Error| PcdError::Io {
-        path: path.to_owned(),
-        source: std::io::Error::other(e.to_string()),
+    let file = std::fs::File::create(path)
+        .map_err(|source| PcdError::Io { path: path.to_owned(), source })?;
+    write_pcd_to(std::io::BufWriter::new(file), cloud, encoding)
+        .map_err(|source| PcdError::Io { path: path.to_owned(), source })
+}
+
+/// A cloud as the bytes of a PCD file (fields x y z intensity, f32), to send whole.
+pub fn pcd_bytes(cloud: &Cloud, encoding: Encoding) -> std::io::Result<Vec<u8>> {
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    write_pcd_to(&mut bytes, cloud, encoding)?;
+    Ok(bytes.into_inner())
+}
+
+fn write_pcd_to<W: std::io::Write + std::io::Seek>(
+    out: W,
+    cloud: &Cloud,
+    encoding: Encoding,
+) -> std::io::Result<()> {
+    let to_io = |e: pcd_rs::Error| match e {
+        pcd_rs::Error::IoError(e) => e,
+        other => std::io::Error::other(other.to_string()),
     };
     let schema = Schema::from_iter([
         ("x", ValueKind::F32, 1),
@@ -124,7 +142,7 @@ pub fn write_pcd(path: &Path, cloud: &Cloud, encoding: Encoding) -> Result<(), P
         schema: Some(schema),
         version: None,
     }
-    .create(path)
+    .build_from_writer(out)
     .map_err(to_io)?;
     for (p, &i) in cloud.points.iter().zip(&cloud.intensity) {
         let record = DynRecord(vec![

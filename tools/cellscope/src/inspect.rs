@@ -12,7 +12,7 @@ use sandcell_ipc::runtime::create_node;
 use sandcell_ipc::services::{CELL_STATE, Pattern, catalogue};
 use serde_json::json;
 
-use crate::describe::Describe;
+use sandcell_ipc::describe::Describe;
 
 /// `nodes`: every node of the domain.
 pub fn nodes(domain: &Domain, json: bool) -> anyhow::Result<()> {

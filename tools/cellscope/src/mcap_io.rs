@@ -21,8 +21,8 @@ use sandcell_ipc::msg::{Point, Stamped, Wire, slice_bytes, slice_from_bytes};
 use sandcell_ipc::runtime::{create_node, mono_now_ns};
 use serde_json::{Value, json};
 
-use crate::describe::{Describe, DescribeSlice, point_cloud_schema};
 use crate::topics::{Until, with_topic};
+use sandcell_ipc::describe::{Describe, DescribeSlice, point_cloud_schema};
 
 /// The message encoding of the raw channels.
 pub const RAW_ENCODING: &str = "sandcell/raw";

@@ -9,7 +9,7 @@ use anyhow::Context;
 use sandcell_ipc::Domain;
 use sandcell_ipc::runtime::create_node;
 
-use crate::describe::{Describe, DescribeSlice, text};
+use sandcell_ipc::describe::{Describe, DescribeSlice, text};
 
 /// Runs `$fixed` with `$t` bound to the fixed-size topic called `$name`, or `$slice` with `$s`
 /// bound to the header-and-slice topic; `Err` for any other name.

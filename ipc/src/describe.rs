@@ -2,14 +2,14 @@
 //! it. Clouds and trajectories are summarised: count, bounds, header; for a recording a cloud is
 //! also a whole `foxglove.PointCloud`, whose JSON Schema is here beside it.
 
-use base64::Engine as _;
-use sandcell_ipc::msg::{
+use crate::msg::{
     BeltState, CellState, CloudFrame, CloudHeader, CloudPurpose, CommandMode, ControlPhase,
     ControllerStatus, DriveStatus, Health, Heartbeat, InspectionResult, IoInput, IoLink, IoOutput,
     IoState, JobState, JointCommand, JointState, ObjectModel, Point, SegmentKind, SensorStatus,
     ServiceState, Stamp, TrajectoryHeader, Verdict, Waypoint, WrenchSample, belt_flags,
     drive_flags, fail_reasons, machine_known, safety_flags, sensor_flags, slice_bytes,
 };
+use base64::Engine as _;
 use serde_json::{Value, json};
 
 /// A message as JSON.
@@ -275,10 +275,8 @@ impl DescribeSlice<Point> for CloudHeader {
     }
 
     fn json(&self, points: &[Point]) -> Value {
-        let overexposed = points
-            .iter()
-            .filter(|p| p.intensity >= sandcell_ipc::msg::OVEREXPOSED_INTENSITY)
-            .count();
+        let overexposed =
+            points.iter().filter(|p| p.intensity >= crate::msg::OVEREXPOSED_INTENSITY).count();
         json!({
             "stamp": stamp(&self.stamp), "cloud_id": self.cloud_id,
             "scan_set_id": self.scan_set_id, "request_id": self.request_id,
