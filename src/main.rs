@@ -69,6 +69,13 @@ enum Command {
     /// Modbus commissioning: the I/O module and the belt's converter.
     #[command(subcommand)]
     Modbus(ModbusCommand),
+    /// A Zenoh router for a plant's cells and viewers (zenohd does the same; this one needs
+    /// nothing else installed). Runs until SIGTERM/SIGINT.
+    Router {
+        /// Endpoints to listen on.
+        #[arg(long, default_value = "tcp/[::]:7447")]
+        listen: Vec<String>,
+    },
     /// IPC diagnostics: stream, receive and time samples through the cell's services.
     #[command(subcommand)]
     Probe(sandcell_probe::ProbeCommand),
@@ -204,8 +211,10 @@ fn service(name: &str, args: Vec<String>) -> anyhow::Result<()> {
         "inspector" => sandcell_inspector::service::run(service_args(name, args)?),
         "netft" => sandcell_netft::service::run(service_args(name, args)?),
         "modbus" => sandcell_modbus::service::run(service_args(name, args)?),
+        "gateway" => sandcell_gateway::service::run(service_args(name, args)?),
         "ethercat" => sandcell_ethercat::driver::service::run(service_args(name, args)?),
         "scanner-files" => sandcell_scanfiles::service::run(service_args(name, args)?),
+        "scanner-ros2" => sandcell_gateway::scanner::run(service_args(name, args)?),
         _ => anyhow::bail!(
             "unknown service {name:?}: this build runs {}",
             sandcell_supervisor::config::BUILTINS.join(", ")
@@ -260,6 +269,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             sandcell_ethercat::driver::scan::run(args)
         }
         Command::Modbus(ModbusCommand::Read { config, device }) => modbus_read(&config, &device),
+        Command::Router { listen } => sandcell_gateway::session::run_router(&listen),
         Command::Probe(command) => sandcell_probe::run(command),
     }
 }

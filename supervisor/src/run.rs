@@ -182,6 +182,7 @@ fn process_specs(
             (Backend::Ethercat, device_config.ethercat.is_some()),
             (Backend::Netft, device_config.netft.is_some()),
             (Backend::Files, device_config.files.is_some()),
+            (Backend::Ros2, device_config.ros2.is_some()),
             // Only the devices on Modbus now: the driver serves every device of its file.
             (Backend::Modbus, false),
         ];
@@ -195,7 +196,9 @@ fn process_specs(
                 })?;
             match settings {
                 DeviceSettings::Sim => {}
-                DeviceSettings::Ethercat(text) | DeviceSettings::Netft(text) => {
+                DeviceSettings::Ethercat(text)
+                | DeviceSettings::Netft(text)
+                | DeviceSettings::Ros2(text) => {
                     let driver = backend.driver();
                     let dir = state_dir.join("devices");
                     let file = dir.join(format!("{device}-{driver}.toml"));
@@ -226,6 +229,9 @@ fn process_specs(
         driver_args.insert("modbus", vec!["--config".into(), file.display().to_string()]);
     }
     driver_args.insert("sim", vec!["--serve".into(), simulated.join(",")]);
+    // The gateway publishes the journal's records as they are written.
+    let journal = state_dir.join("journal.jsonl").display().to_string();
+    driver_args.insert("gateway", vec!["--journal".into(), journal]);
     let logs = config.state_dir().join("logs");
     let mut env = vec![(sandcell_ipc::domain::DOMAIN_ENV.to_owned(), domain.name().to_owned())];
     if let Some(root) = domain.root() {
@@ -288,6 +294,7 @@ fn standby_driver(config: &CellConfig, service: &crate::config::ServiceConfig) -
         Some("ethercat") => config.devices.robot.backend != Backend::Ethercat,
         Some("netft") => config.devices.sensor.backend != Backend::Netft,
         Some("scanner-files") => config.devices.scanner.backend != Backend::Files,
+        Some("scanner-ros2") => config.devices.scanner.backend != Backend::Ros2,
         Some("modbus") => {
             config.devices.io.backend != Backend::Modbus
                 && config.devices.belt.backend != Backend::Modbus

@@ -246,13 +246,13 @@ impl Cell {
                 ),
             ));
         }
-        let hardware = match device {
-            Device::Robot | Device::Io | Device::Belt => None,
-            Device::Sensor => Some(Backend::Netft),
-            Device::Scanner => Some(Backend::Files),
+        let hardware: &[Backend] = match device {
+            Device::Robot | Device::Io | Device::Belt => &[],
+            Device::Sensor => &[Backend::Netft],
+            Device::Scanner => &[Backend::Files, Backend::Ros2],
         };
-        if backend != Backend::Sim && Some(backend) != hardware {
-            let other = hardware.map_or(String::new(), |b| format!(" or {}", b.name()));
+        if backend != Backend::Sim && !hardware.contains(&backend) {
+            let other: String = hardware.iter().map(|b| format!(" or {}", b.name())).collect();
             return Err((
                 ReplyCode::InvalidRequest,
                 format!("{} cannot serve the {}: use sim{other}", backend.name(), device.name()),

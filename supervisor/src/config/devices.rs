@@ -42,7 +42,7 @@ impl Devices {
 #[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct DeviceConfig {
     /// `sim` (the simulator, served by the service whose role is `sim`), `ethercat` (robot),
-    /// `netft` (sensor), `files` (scanner), `modbus` (io, belt).
+    /// `netft` (sensor), `files` or `ros2` (scanner), `modbus` (io, belt).
     pub backend: Backend,
     /// The robot's EtherCAT driver settings (`EthercatConfig`'s keys: the interface, the
     /// cycle, the axes; its defaults for every key not given).
@@ -58,12 +58,23 @@ pub struct DeviceConfig {
     /// `sandcell_modbus::config::IoMap` or `BeltMap`).
     #[serde(default)]
     pub modbus: Option<toml::Table>,
+    /// The scanner's ROS 2 backend settings: the driver's `PointCloud2` topic, the Zenoh
+    /// endpoints, the settle time (the keys of `sandcell_gateway::scanner::Ros2ScannerConfig`).
+    #[serde(default)]
+    pub ros2: Option<toml::Table>,
 }
 
 impl DeviceConfig {
     /// A device served by the simulator, with no hardware settings.
     pub fn sim() -> Self {
-        Self { backend: Backend::Sim, ethercat: None, netft: None, files: None, modbus: None }
+        Self {
+            backend: Backend::Sim,
+            ethercat: None,
+            netft: None,
+            files: None,
+            modbus: None,
+            ros2: None,
+        }
     }
 }
 
@@ -80,6 +91,8 @@ pub enum DeviceSettings {
     Files(PathBuf),
     /// The device's Modbus map, as TOML.
     Modbus(String),
+    /// The ROS 2 scanner's settings, as TOML.
+    Ros2(String),
 }
 
 /// What serves a device.
@@ -96,6 +109,8 @@ pub enum Backend {
     Files,
     /// The I/O module or the belt's converter over Modbus TCP.
     Modbus,
+    /// Captures from a ROS 2 `PointCloud2` topic (rmw_zenoh).
+    Ros2,
 }
 
 impl Backend {
@@ -107,6 +122,7 @@ impl Backend {
             Self::Netft => "netft",
             Self::Files => "files",
             Self::Modbus => "modbus",
+            Self::Ros2 => "ros2",
         }
     }
 
@@ -118,12 +134,13 @@ impl Backend {
             Self::Netft => "netft",
             Self::Files => "scanner-files",
             Self::Modbus => "modbus",
+            Self::Ros2 => "scanner-ros2",
         }
     }
 
     /// The backend of this name.
     pub fn from_name(name: &str) -> Option<Self> {
-        [Self::Sim, Self::Ethercat, Self::Netft, Self::Files, Self::Modbus]
+        [Self::Sim, Self::Ethercat, Self::Netft, Self::Files, Self::Modbus, Self::Ros2]
             .into_iter()
             .find(|b| b.name() == name)
     }

@@ -296,7 +296,7 @@ impl CellConfig {
             let allowed: &[Backend] = match device {
                 "robot" => &[Backend::Sim, Backend::Ethercat],
                 "sensor" => &[Backend::Sim, Backend::Netft],
-                "scanner" => &[Backend::Sim, Backend::Files],
+                "scanner" => &[Backend::Sim, Backend::Files, Backend::Ros2],
                 _ => &[Backend::Sim, Backend::Modbus],
             };
             if !allowed.contains(&config.backend) {
@@ -315,6 +315,7 @@ impl CellConfig {
                 (Backend::Netft, &config.netft),
                 (Backend::Files, &config.files),
                 (Backend::Modbus, &config.modbus),
+                (Backend::Ros2, &config.ros2),
             ] {
                 if table.is_some() && !allowed.contains(&backend) {
                     return bad(
@@ -465,6 +466,17 @@ impl CellConfig {
                 }
                 Ok(DeviceSettings::Files(folder))
             }
+            Backend::Ros2 => {
+                let table = config.ros2.clone().ok_or_else(|| {
+                    "missing: the scanner driver's topic (topic = \"/scanner/points\") and where \
+                     to reach it"
+                        .to_owned()
+                })?;
+                let text = toml::to_string(&table).map_err(|e| e.to_string())?;
+                let key = format!("devices.{device}.ros2");
+                sandcell_gateway::scanner::Ros2ScannerConfig::parse(&text, &key)
+                    .map(|_| DeviceSettings::Ros2(text))
+            }
             Backend::Modbus => {
                 let table = config.modbus.clone().ok_or_else(|| {
                     format!(
@@ -592,10 +604,15 @@ impl CellConfig {
                         .map(drop)
                         .map_err(|e| format!("{}: {e}", path.display()))
                     }),
-                Some(driver @ ("netft" | "ethercat" | "scanner-files" | "modbus")) => Err(format!(
+                Some("gateway") => sandcell_gateway::GatewayConfig::load(&path)
+                    .map(drop)
+                    .map_err(|e| e.to_string()),
+                Some(
+                    driver @ ("netft" | "ethercat" | "scanner-files" | "scanner-ros2" | "modbus"),
+                ) => Err(format!(
                     "the {driver} driver takes its settings from its device (devices.robot.ethercat, \
-                     devices.sensor.netft, devices.scanner.files, devices.io.modbus, \
-                     devices.belt.modbus)"
+                     devices.sensor.netft, devices.scanner.files, devices.scanner.ros2, \
+                     devices.io.modbus, devices.belt.modbus)"
                 )),
                 Some(other) => Err(format!("the {other} service has no config file")),
                 None => std::fs::metadata(&path)
@@ -727,6 +744,45 @@ mod tests {
                 assert!(error.contains(part), "{to:?}: {error:?} lacks {part:?}");
             }
         }
+    }
+
+    #[test]
+    fn the_ros2_scanner_and_the_gateway_config_are_checked_naming_the_key() {
+        let ros2 = minimal().replacen(
+            "[devices.scanner]\nbackend = \"sim\"",
+            "[devices.scanner]\nbackend = \"ros2\"\n[devices.scanner.ros2]\ntopic = \"/scanner/points\"",
+            1,
+        );
+        let with_driver = format!("{ros2}\n[services.scanner]\nbuiltin = \"scanner-ros2\"\n");
+        let config = check(&with_driver).unwrap();
+        let settings =
+            config.device_settings("scanner", &config.devices.scanner, Backend::Ros2).unwrap();
+        assert!(matches!(settings, DeviceSettings::Ros2(text) if text.contains("/scanner/points")));
+        assert!(check(&ros2).unwrap_err().contains("builtin = \"scanner-ros2\""));
+        let relative = with_driver.replace("\"/scanner/points\"", "\"points\"");
+        assert!(check(&relative).unwrap_err().contains("devices.scanner.ros2.topic"));
+        let robot = minimal().replacen(
+            "[devices.robot]\nbackend = \"sim\"",
+            "[devices.robot]\nbackend = \"ros2\"",
+            1,
+        );
+        assert!(check(&robot).unwrap_err().contains("cannot serve the robot"));
+        // The gateway's own file, checked by the gateway's config type.
+        let dir =
+            std::env::temp_dir().join(format!("sandcell-gateway-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("gateway.toml");
+        std::fs::write(&file, "[streams]\nrate-hz = 5000.0\n").unwrap();
+        let gateway = format!(
+            "{}\n[services.gateway]\nbuiltin = \"gateway\"\nconfig = {:?}\n",
+            minimal(),
+            file.display().to_string()
+        );
+        let error = check(&gateway).unwrap_err();
+        assert!(error.contains("streams.rate-hz") && error.contains("gateway.toml"), "{error}");
+        std::fs::write(&file, "name = \"cell-a\"\n").unwrap();
+        check(&gateway).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

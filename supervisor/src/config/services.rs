@@ -16,7 +16,9 @@ pub const BUILTINS: &[&str] = &[
     "netft",
     "ethercat",
     "scanner-files",
+    "scanner-ros2",
     "modbus",
+    "gateway",
 ];
 
 /// The roles the job needs a service for.

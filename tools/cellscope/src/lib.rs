@@ -21,11 +21,11 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use sandcell_ipc::Domain;
 
-pub mod describe;
 pub mod hz;
 pub mod inspect;
 pub mod mcap_io;
 pub mod plot;
+pub mod remote;
 pub mod top;
 pub mod topics;
 
@@ -43,6 +43,20 @@ pub struct Cli {
     /// The iceoryx2 root directory (default: `$SANDCELL_IPC_ROOT`, else iceoryx2's).
     #[arg(long, global = true)]
     pub ipc_root: Option<PathBuf>,
+    /// Look at cells on the network instead: a Zenoh endpoint to connect to (a router, or a
+    /// cell's gateway), for example tcp/10.0.0.4:7447. `state`, `echo`, `hz`, `plant`,
+    /// `command`, `journal` and `cloud` work so.
+    #[arg(long, global = true, value_name = "ENDPOINT")]
+    pub zenoh: Vec<String>,
+    /// The cell on the network (its gateway's name; `plant` lists them).
+    #[arg(long, global = true)]
+    pub cell: Option<String>,
+    /// The user to present to the network (with --password-file).
+    #[arg(long, global = true, requires = "password_file")]
+    pub user: Option<String>,
+    /// A file holding the user's password.
+    #[arg(long, global = true, requires = "user")]
+    pub password_file: Option<PathBuf>,
     /// What to do.
     #[command(subcommand)]
     pub command: Command,
@@ -145,6 +159,35 @@ pub enum Command {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// Every cell on the network (needs --zenoh): state, object and face, services' health,
+    /// batch progress, last incident; a cell that goes away is shown lost within 2 s.
+    Plant {
+        /// Refresh period, ms.
+        #[arg(long, default_value_t = 500)]
+        refresh_ms: u64,
+        /// Draw this many frames and exit (for scripts and tests).
+        #[arg(long)]
+        frames: Option<u32>,
+        /// One JSON object per frame.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Send the cell's supervisor a command through its gateway (needs --zenoh and --cell):
+    /// pause, resume, abort or reset. Taken only from a user the gateway allows.
+    Command {
+        /// pause, resume, abort or reset.
+        command: String,
+    },
+    /// The cell's whole journal, one JSON record per line (needs --zenoh and --cell).
+    Journal,
+    /// A cloud of the cell as a PCD file (needs --zenoh and --cell).
+    Cloud {
+        /// latest (the newest capture), merged (the modeler's) or a cloud id.
+        which: String,
+        /// The file to write.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
     /// A live dashboard: every service's rate, latency, missed ticks, restarts, and the cell
     /// state.
     Top {
@@ -160,10 +203,13 @@ pub enum Command {
 /// Parses `args` and runs the command.
 pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> anyhow::Result<()> {
     let cli = Cli::parse_from(args);
-    let domain = domain(&cli)?;
     let stop = sandcell_ipc::runtime::install_shutdown_flag()
         .context("installing the SIGINT/SIGTERM handlers")?;
     let seconds = |s: Option<f64>| s.map(Duration::from_secs_f64);
+    if !cli.zenoh.is_empty() {
+        return over_zenoh(cli, &stop);
+    }
+    let domain = domain(&cli)?;
     match cli.command {
         Command::Nodes { json } => inspect::nodes(&domain, json),
         Command::Services { json } => inspect::services(&domain, json),
@@ -193,6 +239,64 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> anyho
         Command::Top { refresh_ms, frames } => {
             top::run(&domain, Duration::from_millis(refresh_ms.max(50)), frames, &stop)
         }
+        Command::Plant { .. }
+        | Command::Command { .. }
+        | Command::Journal
+        | Command::Cloud { .. } => {
+            anyhow::bail!("this command looks at cells on the network: give --zenoh ENDPOINT")
+        }
+    }
+}
+
+/// The commands over Zenoh.
+fn over_zenoh(
+    cli: Cli,
+    stop: &std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> anyhow::Result<()> {
+    let tool = sandcell_gateway::session::ToolSession {
+        connect: cli.zenoh.clone(),
+        user: cli.user.clone(),
+        password_file: cli.password_file.clone(),
+    };
+    let remote = remote::Remote::open(&tool, cli.cell.as_deref())?;
+    let seconds = |s: Option<f64>| s.map(Duration::from_secs_f64);
+    match cli.command {
+        Command::State { once, json } => remote.state(once, json, stop),
+        Command::Echo { service, json, count, duration_s } => {
+            remote.echo(&service, json, &topics::Until::new(count, seconds(duration_s), stop))
+        }
+        Command::Hz { service, window_s, duration_s, json } => remote.hz(
+            &service,
+            Duration::from_secs_f64(window_s.max(0.05)),
+            json,
+            &topics::Until::new(None, seconds(duration_s), stop),
+        ),
+        Command::Plant { refresh_ms, frames, json } => {
+            remote.plant(Duration::from_millis(refresh_ms.max(50)), frames, json, stop)
+        }
+        Command::Command { command } => {
+            println!("{}", remote.command(&command)?);
+            Ok(())
+        }
+        Command::Journal => {
+            use std::io::Write as _;
+            std::io::stdout().write_all(&remote.journal()?)?;
+            Ok(())
+        }
+        Command::Cloud { which, output } => {
+            let bytes = remote.cloud(&which, &output)?;
+            println!("{}: {bytes} bytes", output.display());
+            Ok(())
+        }
+        Command::Nodes { .. }
+        | Command::Services { .. }
+        | Command::Record { .. }
+        | Command::Replay { .. }
+        | Command::Plot { .. }
+        | Command::Top { .. } => anyhow::bail!(
+            "this command reads the cell's shared memory: run it on the cell's PC (over Zenoh: \
+             state, echo, hz, plant, command, journal, cloud)"
+        ),
     }
 }
 
