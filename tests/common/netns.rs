@@ -90,19 +90,98 @@ pub fn enter(name: &str) {
 
 /// Installs `package` from PyPI into `dir/python` (for `PYTHONPATH`); the folder.
 pub fn pip_install(dir: &Path, package: &str) -> PathBuf {
+    pip_install_all(dir, &[package])
+}
+
+/// Installs `packages` from PyPI into `dir/python` (for `PYTHONPATH`); the folder.
+pub fn pip_install_all(dir: &Path, packages: &[&str]) -> PathBuf {
     let site = dir.join("python");
     let pip = Command::new("python3")
         .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--target"])
         .arg(&site)
-        .arg(package)
+        .args(packages)
         .output()
         .unwrap_or_else(|e| {
-            panic!("python3 with pip (the test installs {package} from PyPI): {e}")
+            panic!("python3 with pip (the test installs {packages:?} from PyPI): {e}")
         });
     assert!(
         pip.status.success(),
-        "pip install {package}: {}",
+        "pip install {packages:?}: {}",
         String::from_utf8_lossy(&pip.stderr)
     );
     site
+}
+
+/// `packages` from PyPI, installed once per build into the tests' own temporary folder
+/// `CARGO_TARGET_TMPDIR/<folder>`; `module` is a folder the install makes (its presence says
+/// the install is whole).
+pub fn site_packages(packages: &[&str], folder: &str, module: &str) -> PathBuf {
+    let site = Path::new(env!("CARGO_TARGET_TMPDIR")).join(folder);
+    if !site.join(module).is_dir() {
+        let staging = site.with_extension(format!("part-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&staging);
+        let installed = pip_install_all(&staging, packages);
+        let _ = std::fs::remove_dir_all(&site);
+        std::fs::rename(&installed, &site).unwrap();
+        let _ = std::fs::remove_dir_all(&staging);
+    }
+    site
+}
+
+/// A host of the test's own: a network namespace with its loopback up and nothing else until
+/// [`Host::wire`] joins it to another. Deleted, with its links, when dropped.
+pub struct Host {
+    pub name: String,
+}
+
+impl Host {
+    pub fn new(tag: &str) -> Self {
+        let name = format!("sc-{tag}-{}", std::process::id());
+        ip(&["netns", "add", &name]);
+        ip(&["-n", &name, "link", "set", "lo", "up"]);
+        Self { name }
+    }
+
+    /// A veth pair from this host to `other`, on the subnet 10.231.`subnet`.0/24: this end
+    /// .1, the other .2. The two addresses.
+    pub fn wire(&self, other: &Host, subnet: u8) -> (String, String) {
+        let (here, there) = (
+            format!("pl{subnet}a{}", std::process::id() % 100_000),
+            format!("pl{subnet}b{}", std::process::id() % 100_000),
+        );
+        ip(&[
+            "-n",
+            &self.name,
+            "link",
+            "add",
+            &here,
+            "type",
+            "veth",
+            "peer",
+            "name",
+            &there,
+            "netns",
+            &other.name,
+        ]);
+        let (a, b) = (format!("10.231.{subnet}.1"), format!("10.231.{subnet}.2"));
+        ip(&["-n", &self.name, "addr", "add", &format!("{a}/24"), "dev", &here]);
+        ip(&["-n", &other.name, "addr", "add", &format!("{b}/24"), "dev", &there]);
+        ip(&["-n", &self.name, "link", "set", &here, "up"]);
+        ip(&["-n", &other.name, "link", "set", &there, "up"]);
+        (a, b)
+    }
+
+    /// A command run on this host (`ip netns exec`, which execs it: its pid is the
+    /// command's).
+    pub fn command(&self, program: impl AsRef<std::ffi::OsStr>) -> Command {
+        let mut command = Command::new("ip");
+        command.args(["netns", "exec", &self.name]).arg(program);
+        command
+    }
+}
+
+impl Drop for Host {
+    fn drop(&mut self) {
+        let _ = Command::new("ip").args(["netns", "delete", &self.name]).status();
+    }
 }
