@@ -44,8 +44,8 @@ pub struct Cli {
     #[arg(long, global = true)]
     pub ipc_root: Option<PathBuf>,
     /// Look at cells on the network instead: a Zenoh endpoint to connect to (a router, or a
-    /// cell's gateway), for example tcp/10.0.0.4:7447. `state`, `echo`, `hz`, `plant`,
-    /// `command`, `journal` and `cloud` work so.
+    /// cell's gateway), for example tcp/10.0.0.4:7447. `state`, `echo`, `hz`, `record`, `top`,
+    /// `plant`, `command`, `journal` and `cloud` work so.
     #[arg(long, global = true, value_name = "ENDPOINT")]
     pub zenoh: Vec<String>,
     /// The cell on the network (its gateway's name; `plant` lists them).
@@ -288,14 +288,18 @@ fn over_zenoh(
             println!("{}: {bytes} bytes", output.display());
             Ok(())
         }
+        Command::Record { output, services, duration_s, count } => {
+            remote.record(&output, &services, &topics::Until::new(count, seconds(duration_s), stop))
+        }
+        Command::Top { refresh_ms, frames } => {
+            remote.top(Duration::from_millis(refresh_ms.max(50)), frames, stop)
+        }
         Command::Nodes { .. }
         | Command::Services { .. }
-        | Command::Record { .. }
         | Command::Replay { .. }
-        | Command::Plot { .. }
-        | Command::Top { .. } => anyhow::bail!(
+        | Command::Plot { .. } => anyhow::bail!(
             "this command reads the cell's shared memory: run it on the cell's PC (over Zenoh: \
-             state, echo, hz, plant, command, journal, cloud)"
+             state, echo, hz, record, top, plant, command, journal, cloud)"
         ),
     }
 }

@@ -56,17 +56,7 @@ fn channels<W: std::io::Write + std::io::Seek>(
     wire_type: &str,
     element_type: Option<&str>,
 ) -> anyhow::Result<Channels> {
-    let (schema_name, schema) = if element_type == Some(Point::wire_name()) {
-        ("foxglove.PointCloud".to_owned(), point_cloud_schema())
-    } else {
-        let name = wire_type.replace('/', ".");
-        let schema = json!({ "$schema": "https://json-schema.org/draft/2020-12/schema",
-            "title": name, "type": "object" });
-        (name, schema)
-    };
-    let json_schema =
-        writer.add_schema(&schema_name, "jsonschema", schema.to_string().as_bytes())?;
-    let json = writer.add_channel(json_schema, service, "json", &BTreeMap::new())?;
+    let json = json_channel(writer, service, wire_type, element_type)?;
     let layout = match element_type {
         Some(element) => format!(
             "little-endian repr(C): u32 header length, the {wire_type} header, then [{element}]"
@@ -82,6 +72,31 @@ fn channels<W: std::io::Write + std::io::Seek>(
     }
     let raw = writer.add_channel(raw_schema, &format!("{service}/raw"), RAW_ENCODING, &metadata)?;
     Ok(Channels { json, raw })
+}
+
+/// The JSON channel of a service (what `echo --json` prints, a cloud as `foxglove.PointCloud`).
+pub(crate) fn json_channel<W: std::io::Write + std::io::Seek>(
+    writer: &mut mcap::Writer<W>,
+    service: &str,
+    wire_type: &str,
+    element_type: Option<&str>,
+) -> anyhow::Result<u16> {
+    let (schema_name, schema) = if element_type == Some(Point::wire_name()) {
+        ("foxglove.PointCloud".to_owned(), point_cloud_schema())
+    } else {
+        let name = wire_type.replace('/', ".");
+        let schema = json!({ "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "title": name, "type": "object" });
+        (name, schema)
+    };
+    let json_schema =
+        writer.add_schema(&schema_name, "jsonschema", schema.to_string().as_bytes())?;
+    Ok(writer.add_channel(json_schema, service, "json", &BTreeMap::new())?)
+}
+
+/// Wall-clock time, ns since the Unix epoch.
+pub(crate) fn wall_now_ns() -> u64 {
+    wall_ns()
 }
 
 /// `record -o FILE [SERVICES…]`.

@@ -174,6 +174,149 @@ impl Remote {
         Ok(())
     }
 
+    /// `record -o FILE [SERVICES…]`: the mirrored topics (every one if none is named) as the
+    /// gateway forwards them, to an MCAP file: one JSON channel per service, as a local
+    /// recording's (without the raw channels: the network carries JSON). A message's log and
+    /// publish times are its arrival here (the cell's clocks are another machine's).
+    pub fn record(&self, output: &Path, services: &[String], until: &Until) -> anyhow::Result<()> {
+        let names: Vec<String> = if services.is_empty() {
+            keys::MIRRORED.iter().map(|s| (*s).to_owned()).collect()
+        } else {
+            services.to_vec()
+        };
+        let (tx, arrivals) = crossbeam_channel::bounded::<(usize, Vec<u8>, u64)>(65_536);
+        let file = std::fs::File::create(output)
+            .with_context(|| format!("cannot create the recording {}", output.display()))?;
+        let mut writer = mcap::WriteOptions::new()
+            .compression(None)
+            .profile("sandcell")
+            .create(std::io::BufWriter::new(file))?;
+        let mut channels = Vec::new();
+        let mut subscribers = Vec::new();
+        for (index, name) in names.iter().enumerate() {
+            let key = self.topic_key(name)?;
+            let info = sandcell_ipc::services::lookup(name)
+                .ok_or_else(|| anyhow::anyhow!("unknown service {name:?}"))?;
+            channels.push(crate::mcap_io::json_channel(&mut writer, name, info.payload, None)?);
+            let tx = tx.clone();
+            subscribers.push(
+                self.session
+                    .declare_subscriber(key.clone())
+                    .callback(move |sample| {
+                        let bytes = sample.payload().to_bytes().into_owned();
+                        // A full queue (the file cannot keep up) drops the sample.
+                        let _ = tx.try_send((index, bytes, crate::mcap_io::wall_now_ns()));
+                    })
+                    .wait()
+                    .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?,
+            );
+        }
+        println!("{}", json!({ "ready": true, "services": names, "over": "zenoh" }));
+        let mut written = vec![0u64; names.len()];
+        let mut total = 0;
+        while !until.done(total) {
+            let Ok((index, bytes, at)) = arrivals.recv_timeout(Duration::from_millis(20)) else {
+                continue;
+            };
+            let seq = serde_json::from_slice::<Value>(&bytes)
+                .ok()
+                .and_then(|v| v["stamp"]["seq"].as_u64())
+                .unwrap_or(0);
+            let header = mcap::records::MessageHeader {
+                channel_id: channels[index],
+                sequence: seq as u32,
+                log_time: at,
+                publish_time: at,
+            };
+            writer.write_to_known_channel(&header, &bytes)?;
+            written[index] += 1;
+            total += 1;
+        }
+        drop(subscribers);
+        writer.finish()?;
+        let summary: Vec<Value> = names
+            .iter()
+            .zip(&written)
+            .map(|(s, n)| json!({ "service": s, "samples": n }))
+            .collect();
+        println!(
+            "{}",
+            json!({ "recorded": total, "file": output.display().to_string(), "services": summary })
+        );
+        Ok(())
+    }
+
+    /// `top`: the dashboard of the cell, from what its gateway publishes: the job, every
+    /// service's heartbeat (loop rate from its ticks, missed ticks, longest tick, restarts,
+    /// health), the streams as they arrive here (at the gateway's rate).
+    pub fn top(
+        &self,
+        refresh: Duration,
+        frames: Option<u32>,
+        stop: &Arc<AtomicBool>,
+    ) -> anyhow::Result<()> {
+        use sandcell_ipc::services::HEARTBEAT;
+        let keys = self.keys()?;
+        let states = self.subscribe(&keys.cell_state())?;
+        let beats = self.subscribe(&self.topic_key(HEARTBEAT.name)?)?;
+        let mut streams = Vec::new();
+        for name in keys::STREAMS {
+            streams.push((name, self.subscribe(&self.topic_key(name)?)?));
+        }
+        let cell_name = keys.cell().to_owned();
+        let mut cell: Option<Value> = None;
+        let mut table: BTreeMap<u64, (Value, Instant, f64)> = BTreeMap::new();
+        let mut rates: BTreeMap<&str, (Rate, u64)> = BTreeMap::new();
+        let started = Instant::now();
+        crate::top::show(
+            |refresh| {
+                for (rate, _) in rates.values_mut() {
+                    *rate = rate.next_window();
+                }
+                let end = Instant::now() + refresh;
+                while Instant::now() < end {
+                    std::thread::sleep(Duration::from_millis(2));
+                    while let Ok(Some(sample)) = states.try_recv() {
+                        cell = parse(&sample).ok();
+                    }
+                    while let Ok(Some(sample)) = beats.try_recv() {
+                        let Ok(beat) = parse(&sample) else { continue };
+                        let (pid, ticks) = (
+                            beat["pid"].as_u64().unwrap_or(0),
+                            beat["ticks"].as_u64().unwrap_or(0),
+                        );
+                        let now = Instant::now();
+                        let rate = match table.get(&pid) {
+                            Some((old, at, _)) if ticks >= old["ticks"].as_u64().unwrap_or(0) => {
+                                (ticks - old["ticks"].as_u64().unwrap_or(0)) as f64
+                                    / now.duration_since(*at).as_secs_f64().max(1e-3)
+                            }
+                            Some((_, _, rate)) => *rate,
+                            None => 0.0,
+                        };
+                        table.insert(pid, (beat, now, rate));
+                    }
+                    for (name, sub) in &streams {
+                        while let Ok(Some(_)) = sub.try_recv() {
+                            let (rate, seq) = rates.entry(*name).or_default();
+                            *seq += 1;
+                            let now = started.elapsed().as_nanos() as u64;
+                            rate.add(
+                                &Stamp { seq: *seq, cell_time_ns: 0, publish_mono_ns: now },
+                                now,
+                            );
+                        }
+                    }
+                }
+                table.retain(|_, (_, at, _)| at.elapsed() < Duration::from_secs(5));
+                Ok(top_screen(&cell_name, cell.as_ref(), &table, &rates))
+            },
+            refresh,
+            frames,
+            stop,
+        )
+    }
+
     /// `command NAME`: a command to the cell's supervisor, through its gateway.
     pub fn command(&self, command: &str) -> anyhow::Result<String> {
         if !keys::COMMANDS.contains(&command) {
@@ -417,6 +560,57 @@ impl Plant {
             })
             .collect();
         json!({ "cells": cells })
+    }
+}
+
+fn top_screen(
+    cell_name: &str,
+    cell: Option<&Value>,
+    beats: &BTreeMap<u64, (Value, Instant, f64)>,
+    rates: &BTreeMap<&str, (Rate, u64)>,
+) -> crate::top::Screen {
+    let job = match cell {
+        Some(state) => state_text(state).lines().map(str::to_owned).collect(),
+        None => {
+            vec![format!("no cell state from cell {cell_name:?} (is its gateway on this network?)")]
+        }
+    };
+    let health = |name: &str, key: &str| -> String {
+        cell.and_then(|c| c["services"].as_array())
+            .and_then(|list| list.iter().find(|s| s["name"] == name))
+            .map_or("-".to_owned(), |s| match &s[key] {
+                Value::String(text) => text.clone(),
+                other => other.to_string(),
+            })
+    };
+    let text = |v: &Value| v.as_str().unwrap_or("?").to_owned();
+    let services = beats
+        .values()
+        .map(|(beat, at, rate)| {
+            let name = text(&beat["service"]);
+            [
+                name.clone(),
+                beat["pid"].to_string(),
+                text(&beat["state"]),
+                health(&name, "health"),
+                format!("{rate:.0}"),
+                beat["deadline_misses"].to_string(),
+                format!("{:.0} µs", beat["max_tick_us"].as_f64().unwrap_or(0.0)),
+                health(&name, "restarts"),
+                format!("{} ms", at.elapsed().as_millis()),
+                text(&beat["fault"]),
+            ]
+        })
+        .collect();
+    let streams = rates
+        .iter()
+        .map(|(name, (rate, _))| crate::top::stream_row(&format!("{name} (Zenoh)"), rate, false))
+        .collect();
+    crate::top::Screen {
+        title: format!(" cellscope top: cell {cell_name} on Zenoh (q quits) "),
+        job,
+        services,
+        streams,
     }
 }
 

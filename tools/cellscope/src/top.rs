@@ -86,12 +86,44 @@ pub fn run(
         Ok(())
     };
 
+    show(
+        |refresh| {
+            gather(&mut view, refresh)?;
+            Ok(screen(&view, domain))
+        },
+        refresh,
+        frames,
+        stop,
+    )
+}
+
+/// One frame of the dashboard in words, from the local cell or from a gateway on the network.
+#[derive(Debug, Default)]
+pub(crate) struct Screen {
+    /// The border's title.
+    pub title: String,
+    /// The job's lines.
+    pub job: Vec<String>,
+    /// Per service: name, pid, state, health, loop/s, missed, max tick, restarts, beat, fault.
+    pub services: Vec<[String; 10]>,
+    /// Per stream: name, rate, period, jitter, latency, max latency, gaps.
+    pub streams: Vec<[String; 7]>,
+}
+
+/// Draws the frames `next` makes, one every `refresh`: `frames` of them to stdout as text, or
+/// the interactive dashboard (q to quit).
+pub(crate) fn show(
+    mut next: impl FnMut(Duration) -> anyhow::Result<Screen>,
+    refresh: Duration,
+    frames: Option<u32>,
+    stop: &Arc<AtomicBool>,
+) -> anyhow::Result<()> {
     if let Some(frames) = frames {
         let backend = ratatui::backend::TestBackend::new(140, 40);
         let mut terminal = ratatui::Terminal::new(backend)?;
         for _ in 0..frames {
-            gather(&mut view, refresh)?;
-            terminal.draw(|f| draw(f, &view, domain))?;
+            let screen = next(refresh)?;
+            terminal.draw(|f| draw(f, &screen))?;
             let buffer = terminal.backend().buffer().clone();
             let width = buffer.area.width as usize;
             let text: Vec<String> = buffer
@@ -108,8 +140,8 @@ pub fn run(
     let result = (|| -> anyhow::Result<()> {
         use ratatui::crossterm::event::{self, Event, KeyCode, KeyModifiers};
         while !stop.load(Ordering::Relaxed) {
-            gather(&mut view, refresh)?;
-            terminal.draw(|f| draw(f, &view, domain))?;
+            let screen = next(refresh)?;
+            terminal.draw(|f| draw(f, &screen))?;
             while event::poll(Duration::ZERO)? {
                 if let Event::Key(key) = event::read()? {
                     let ctrl_c = key.code == KeyCode::Char('c')
@@ -126,28 +158,19 @@ pub fn run(
     result
 }
 
-fn draw(frame: &mut Frame<'_>, view: &View, domain: &Domain) {
-    let [head, services, streams] =
-        Layout::vertical([Constraint::Length(5), Constraint::Min(8), Constraint::Length(8)])
-            .areas(frame.area());
+/// The local view in words.
+fn screen(view: &View, domain: &Domain) -> Screen {
     let job = match &view.cell {
         Some(cell) => vec![
-            Line::from(format!("job {}", cell.job_line())),
-            Line::from(format!(
+            format!("job {}", cell.job_line()),
+            format!(
                 "fault: {}",
                 Some(cell.fault.as_str()).filter(|f| !f.is_empty()).unwrap_or("none")
-            )),
-            Line::from(cell.machine_lines().join("   ")),
+            ),
+            cell.machine_lines().join("   "),
         ],
-        None => vec![Line::from("no supervisor in this domain (no cell state)")],
+        None => vec!["no supervisor in this domain (no cell state)".to_owned()],
     };
-    frame.render_widget(
-        Paragraph::new(job).block(
-            Block::bordered().title(format!(" cellscope top: domain {} (q quits) ", domain.name())),
-        ),
-        head,
-    );
-
     let restarts: BTreeMap<String, (u32, String)> = view
         .cell
         .iter()
@@ -157,18 +180,13 @@ fn draw(frame: &mut Frame<'_>, view: &View, domain: &Domain) {
             (s.name.as_str().to_owned(), (s.restarts, health.to_owned()))
         })
         .collect();
-    let header = Row::new([
-        "service", "pid", "state", "health", "loop/s", "missed", "max tick", "restarts", "beat",
-        "fault",
-    ])
-    .style(Style::default().add_modifier(Modifier::BOLD));
-    let rows: Vec<Row<'_>> = view
+    let services = view
         .beats
         .values()
         .map(|(beat, at, rate)| {
             let name = beat.service.as_str().to_owned();
             let (restarts, health) = restarts.get(&name).cloned().unwrap_or((0, "-".into()));
-            Row::new(vec![
+            [
                 name,
                 beat.pid.to_string(),
                 beat.state().map_or("?", |s| s.name()).to_owned(),
@@ -179,9 +197,49 @@ fn draw(frame: &mut Frame<'_>, view: &View, domain: &Domain) {
                 restarts.to_string(),
                 format!("{} ms", at.elapsed().as_millis()),
                 beat.fault.as_str().to_owned(),
-            ])
+            ]
         })
         .collect();
+    let streams = view.streams.iter().map(|(name, rate)| stream_row(name, rate, true)).collect();
+    Screen {
+        title: format!(" cellscope top: domain {} (q quits) ", domain.name()),
+        job,
+        services,
+        streams,
+    }
+}
+
+/// A stream's row: its rate and periods, and with `latency` its latency and gaps.
+pub(crate) fn stream_row(name: &str, rate: &Rate, latency: bool) -> [String; 7] {
+    let v = rate.json(name);
+    let f = |x: &serde_json::Value| x.as_f64().map_or("-".into(), |x| format!("{x:.3}"));
+    let dash = || "-".to_owned();
+    [
+        name.to_owned(),
+        format!("{:.1}", v["rate_hz"].as_f64().unwrap_or(0.0)),
+        f(&v["period_ms"]["mean"]),
+        f(&v["jitter_ms"]),
+        if latency { f(&v["latency_ms"]["mean"]) } else { dash() },
+        if latency { f(&v["latency_ms"]["max"]) } else { dash() },
+        if latency { format!("{} ({} lost)", v["gaps"], v["lost"]) } else { dash() },
+    ]
+}
+
+fn draw(frame: &mut Frame<'_>, screen: &Screen) {
+    let [head, services, streams] =
+        Layout::vertical([Constraint::Length(5), Constraint::Min(8), Constraint::Length(8)])
+            .areas(frame.area());
+    let job: Vec<Line<'_>> = screen.job.iter().map(|l| Line::from(l.as_str())).collect();
+    frame.render_widget(
+        Paragraph::new(job).block(Block::bordered().title(screen.title.as_str())),
+        head,
+    );
+    let header = Row::new([
+        "service", "pid", "state", "health", "loop/s", "missed", "max tick", "restarts", "beat",
+        "fault",
+    ])
+    .style(Style::default().add_modifier(Modifier::BOLD));
+    let rows: Vec<Row<'_>> = screen.services.iter().map(|r| Row::new(r.clone())).collect();
     let widths = [
         Constraint::Length(14),
         Constraint::Length(8),
@@ -198,7 +256,6 @@ fn draw(frame: &mut Frame<'_>, view: &View, domain: &Domain) {
         Table::new(rows, widths).header(header).block(Block::bordered().title(" services ")),
         services,
     );
-
     let header = Row::new([
         "stream",
         "rate Hz",
@@ -209,23 +266,7 @@ fn draw(frame: &mut Frame<'_>, view: &View, domain: &Domain) {
         "gaps",
     ])
     .style(Style::default().add_modifier(Modifier::BOLD));
-    let rows: Vec<Row<'_>> = view
-        .streams
-        .iter()
-        .map(|(name, rate)| {
-            let v = rate.json(name);
-            let f = |x: &serde_json::Value| x.as_f64().map_or("-".into(), |x| format!("{x:.3}"));
-            Row::new(vec![
-                (*name).to_owned(),
-                format!("{:.1}", v["rate_hz"].as_f64().unwrap_or(0.0)),
-                f(&v["period_ms"]["mean"]),
-                f(&v["jitter_ms"]),
-                f(&v["latency_ms"]["mean"]),
-                f(&v["latency_ms"]["max"]),
-                format!("{} ({} lost)", v["gaps"], v["lost"]),
-            ])
-        })
-        .collect();
+    let rows: Vec<Row<'_>> = screen.streams.iter().map(|r| Row::new(r.clone())).collect();
     let widths = [
         Constraint::Length(30),
         Constraint::Length(9),
