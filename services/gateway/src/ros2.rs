@@ -411,6 +411,9 @@ impl Ros2Names {
     }
 }
 
+/// How often `/diagnostics` carries every service's newest status (ROS 2's convention: 1 Hz).
+pub const DIAGNOSTICS_PERIOD: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// The mirror: the node's token and a publisher per topic.
 #[derive(Debug)]
 pub struct Ros2Mirror {
@@ -420,6 +423,8 @@ pub struct Ros2Mirror {
     diagnostics: Ros2Publisher,
     scan: Ros2Publisher,
     model_cloud: Ros2Publisher,
+    statuses: std::collections::BTreeMap<String, (DiagnosticStatus, u64)>,
+    diagnostics_due: std::time::Instant,
 }
 
 /// The mirror's topics.
@@ -471,6 +476,8 @@ impl Ros2Mirror {
             diagnostics: next()?,
             scan: next()?,
             model_cloud: next()?,
+            statuses: std::collections::BTreeMap::new(),
+            diagnostics_due: std::time::Instant::now(),
         })
     }
 
@@ -484,9 +491,27 @@ impl Ros2Mirror {
         self.wrench.publish(&wrench_msg(w))
     }
 
-    /// A service's heartbeat as a `diagnostic_msgs/DiagnosticArray` of one status.
-    pub fn heartbeat(&mut self, beat: &Heartbeat) -> anyhow::Result<()> {
-        self.diagnostics.publish(&diagnostic_msg(beat))
+    /// A service's heartbeat: its status in the next `/diagnostics`.
+    pub fn heartbeat(&mut self, beat: &Heartbeat) {
+        let status = diagnostic_status(beat);
+        self.statuses.insert(status.name.clone(), (status, beat.stamp.cell_time_ns));
+    }
+
+    /// Every service's newest status as one `diagnostic_msgs/DiagnosticArray`, once a
+    /// [`DIAGNOSTICS_PERIOD`]; a service whose heartbeats stopped is dropped from it.
+    pub fn diagnostics_if_due(&mut self) -> anyhow::Result<()> {
+        let now = std::time::Instant::now();
+        if now < self.diagnostics_due || self.statuses.is_empty() {
+            return Ok(());
+        }
+        self.diagnostics_due = now + DIAGNOSTICS_PERIOD;
+        let stamp = self.statuses.values().map(|(_, t)| *t).max().unwrap_or(0);
+        let message = DiagnosticArrayMsg {
+            header: Header { stamp: Time::from_ns(stamp), frame_id: String::new() },
+            status: self.statuses.values().map(|(s, _)| s.clone()).collect(),
+        };
+        self.statuses.clear();
+        self.diagnostics.publish(&message)
     }
 
     /// A cloud as `sensor_msgs/PointCloud2` (a capture on `scan`, the model's on
@@ -522,7 +547,7 @@ pub fn wrench_msg(w: &WrenchSample) -> WrenchStampedMsg {
 }
 
 /// A heartbeat as a diagnostic status.
-pub fn diagnostic_msg(beat: &Heartbeat) -> DiagnosticArrayMsg {
+pub fn diagnostic_status(beat: &Heartbeat) -> DiagnosticStatus {
     let state = beat.state();
     let level = match state {
         Some(ServiceState::Ready | ServiceState::Busy) => 0,
@@ -531,24 +556,21 @@ pub fn diagnostic_msg(beat: &Heartbeat) -> DiagnosticArrayMsg {
         Some(ServiceState::Degraded) | None => 2,
     };
     let value = |key: &str, value: String| KeyValue { key: key.to_owned(), value };
-    DiagnosticArrayMsg {
-        header: Header { stamp: Time::from_ns(beat.stamp.cell_time_ns), frame_id: String::new() },
-        status: vec![DiagnosticStatus {
-            level,
-            name: format!("sandcell/{}", beat.service.as_str()),
-            message: match beat.fault.as_str() {
-                "" => state.map_or("unknown state", ServiceState::name).to_owned(),
-                fault => fault.to_owned(),
-            },
-            hardware_id: String::new(),
-            values: vec![
-                value("pid", beat.pid.to_string()),
-                value("ticks", beat.ticks.to_string()),
-                value("deadline_misses", beat.deadline_misses.to_string()),
-                value("max_tick_ns", beat.max_tick_ns.to_string()),
-                value("mean_tick_ns", beat.mean_tick_ns.to_string()),
-            ],
-        }],
+    DiagnosticStatus {
+        level,
+        name: format!("sandcell/{}", beat.service.as_str()),
+        message: match beat.fault.as_str() {
+            "" => state.map_or("unknown state", ServiceState::name).to_owned(),
+            fault => fault.to_owned(),
+        },
+        hardware_id: String::new(),
+        values: vec![
+            value("pid", beat.pid.to_string()),
+            value("ticks", beat.ticks.to_string()),
+            value("deadline_misses", beat.deadline_misses.to_string()),
+            value("max_tick_ns", beat.max_tick_ns.to_string()),
+            value("mean_tick_ns", beat.mean_tick_ns.to_string()),
+        ],
     }
 }
 

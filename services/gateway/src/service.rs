@@ -45,8 +45,8 @@ const JOURNAL_POLL: Duration = Duration::from_millis(100);
 /// Arguments of `sandcell service gateway`.
 #[derive(Debug, Args, Clone)]
 pub struct GatewayArgs {
-    /// The gateway's config file (without one: a Zenoh peer that finds others by multicast
-    /// scouting is not started; give at least the endpoints).
+    /// The gateway's config file (without one: a Zenoh peer on Zenoh's default listen
+    /// endpoint, connecting to nothing, the cell named by its domain).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// The cell's journal, whose records are published as they are written and given whole on
@@ -432,8 +432,11 @@ impl Gateway {
             }
             put_json(&self.heartbeat_pubs[&service], &beat.json())?;
             if let Some(ros2) = &mut self.ros2 {
-                ros2.heartbeat(beat)?;
+                ros2.heartbeat(beat);
             }
+        }
+        if let Some(ros2) = &mut self.ros2 {
+            ros2.diagnostics_if_due()?;
         }
         while let Some(sample) = self.inspections.receive()? {
             put_json(&self.inspection_pub, &sample.payload().json())?;

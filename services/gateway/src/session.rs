@@ -166,6 +166,9 @@ pub fn plain_config(
     Ok(session)
 }
 
+/// How long a tool tries to reach its endpoint, ms.
+pub const CONNECT_TIMEOUT_MS: u64 = 5000;
+
 /// How a tool joins the network.
 #[derive(Debug, Clone, Default)]
 pub struct ToolSession {
@@ -181,6 +184,13 @@ impl ToolSession {
     /// A client session to the endpoints, with the credentials if given.
     pub fn config(&self) -> Result<zenoh::Config, SessionError> {
         let mut session = plain_config(crate::config::Mode::Client, &self.connect, &[])?;
+        // A router starting or restarting is waited for a few seconds, tried every 200 ms.
+        set(&mut session, "connect/timeout_ms", json!(CONNECT_TIMEOUT_MS))?;
+        set(
+            &mut session,
+            "connect/retry",
+            json!({ "period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2 }),
+        )?;
         if let (Some(user), Some(file)) = (&self.user, &self.password_file) {
             set(&mut session, "transport/auth/usrpwd/user", json!(user))?;
             set(&mut session, "transport/auth/usrpwd/password", json!(read_secret(file)?))?;
@@ -190,7 +200,13 @@ impl ToolSession {
 
     /// Opens the session.
     pub fn open(&self) -> Result<zenoh::Session, SessionError> {
-        open(self.config()?, &format!("client of {}", self.connect.join(", ")))
+        let what = format!(
+            "a client of {}, tried for {} s: is a router or a gateway listening there, and \
+             are the credentials right?",
+            self.connect.join(", "),
+            CONNECT_TIMEOUT_MS / 1000
+        );
+        open(self.config()?, &what)
     }
 }
 
