@@ -72,18 +72,30 @@ struct LoopRun {
     forwarded: Option<(u64, Duration)>,
 }
 
-/// The 1 kHz loop for `ticks`; with `gateway` (its config), the gateway forwards every sample
-/// to a remote subscriber here.
-fn control_loop(domain: &TestDomain, dir: &Path, ticks: u64, gateway: Option<&str>) -> LoopRun {
+/// The 1 kHz loop for `ticks`, the simulator and the controller at SCHED_FIFO with `rt`; with
+/// `gateway` (its config), the gateway (normal scheduling) forwards every sample to a remote
+/// subscriber here.
+fn control_loop(
+    domain: &TestDomain,
+    dir: &Path,
+    ticks: u64,
+    rt: bool,
+    gateway: Option<&str>,
+) -> LoopRun {
     let sim_config = dir.join("sim.toml");
-    std::fs::write(&sim_config, "clock = \"realtime\"\n[realtime]\nenabled = false\n").unwrap();
+    std::fs::write(&sim_config, format!("clock = \"realtime\"\n[realtime]\nenabled = {rt}\n"))
+        .unwrap();
     let max = (ticks + 4000).to_string();
     let sim_arg = sim_config.display().to_string();
     let _sim = sandcell(
         domain,
         &["service", "sim", "--config", &sim_arg, "--max-ticks", &max, "--machine-ready"],
     );
-    let _controller = sandcell(domain, &["service", "controller", "--no-realtime"]);
+    let mut controller_args = vec!["service", "controller"];
+    if !rt {
+        controller_args.push("--no-realtime");
+    }
+    let _controller = sandcell(domain, &controller_args);
     let node = create_node("zenohbench", domain.domain()).unwrap();
     let states = JOINT_STATE.receiver(&node, 1024).unwrap();
     let commands = JOINT_COMMAND.receiver(&node, 1024).unwrap();
@@ -330,22 +342,21 @@ fn main() {
     let full_rate = gateway_config(&dir.0, &router_endpoint, 1000.0);
 
     let ticks = if smoke { 2_000 } else { 60_000 };
+    println!("## The 1 kHz loop without and with the gateway (realtime clock), {ticks} ticks\n");
     println!(
-        "## The 1 kHz loop without and with the gateway (realtime, normal scheduling), {ticks} ticks\n"
+        "| loop scheduling | gateway | p50 µs | p99 µs | max µs | ticks without a timely command | forwarded samples | gateway CPU per 1,000 |"
     );
-    println!(
-        "| gateway | p50 µs | p99 µs | max µs | ticks without a timely command | forwarded samples | gateway CPU per 1,000 |"
-    );
-    println!("|---|---:|---:|---:|---:|---:|---:|");
-    for with in [false, true] {
+    println!("|---|---|---:|---:|---:|---:|---:|---:|");
+    for (rt, with) in [(false, false), (false, true), (true, false), (true, true)] {
         let domain = TestDomain::new("zbloop");
+        let scheduling = if rt { "SCHED_FIFO 50" } else { "normal" };
         let LoopRun { latency: (p50, p99, max), late, forwarded } =
-            control_loop(&domain, &dir.0, ticks, with.then_some(full_rate.as_str()));
+            control_loop(&domain, &dir.0, ticks, rt, with.then_some(full_rate.as_str()));
         let (count, cpu) = forwarded.unwrap_or_default();
         let per_thousand =
             if count > 0 { cpu.as_secs_f64() * 1e3 * 1000.0 / count as f64 } else { 0.0 };
         println!(
-            "| {} | {p50:.1} | {p99:.1} | {max:.1} | {:.3} % | {} | {} |",
+            "| {scheduling} | {} | {p50:.1} | {p99:.1} | {max:.1} | {:.3} % | {} | {} |",
             if with { "every sample to a remote subscriber" } else { "none" },
             100.0 * late,
             if with { count.to_string() } else { "-".into() },
@@ -353,14 +364,14 @@ fn main() {
         );
         summary::row(
             &format!(
-                "1 kHz loop, {}",
+                "1 kHz loop, {scheduling}, {}",
                 if with { "gateway forwarding every sample" } else { "no gateway" }
             ),
             &format!("{ticks} ticks: state → command p50 / p99; ticks without a timely command"),
             &format!("{p50:.1} µs / {p99:.1} µs; {:.3} %", 100.0 * late),
             command,
         );
-        if with {
+        if with && rt {
             summary::row(
                 "gateway",
                 "CPU time per 1,000 forwarded samples",

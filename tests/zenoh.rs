@@ -8,10 +8,14 @@
 //!   lost, is restarted by its supervisor and shows up again; every batch ends done;
 //! - the ROS 2 client decodes `JointState` and `WrenchStamped` samples (keys with the type
 //!   hashes rosbags computes, attachments, CDR) whose values equal those a local `cellscope
-//!   record` saw for the same stamps, and finds the node's and publishers' tokens;
+//!   record` saw for the same stamps, every service's status on `/diagnostics`, and finds the
+//!   node's and publishers' tokens; `cellscope record` and `top` work across the network;
 //! - a pause sent without credentials is refused (through the router: dropped by the gateway's
 //!   access control; straight to the gateway: the link is refused); with them it pauses the
-//!   cell; a gateway without authentication refuses every command with the reason.
+//!   cell; a gateway without authentication refuses every command with the reason;
+//! - the scanner backend `ros2` models the watch box from `PointCloud2` captures that a Python
+//!   stand-in for a scanner driver publishes, and a capture with nothing on the topic fails
+//!   naming it.
 
 mod common;
 
@@ -19,11 +23,11 @@ use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
-use std::sync::{Arc, mpsc};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use common::Started;
-use common::cell::{CellDir, run_command_to_end};
+use common::cell::CellDir;
 use common::netns::{Host, root_user, site_packages};
 use sandcell_ipc::testing::TestDomain;
 use serde_json::Value;
@@ -116,6 +120,62 @@ fn recorded(file: &Path, service: &str) -> BTreeMap<u64, Value> {
     out
 }
 
+/// `sandcell run` of a cell on its host, its output in a file; stopped (SIGTERM: the supervisor
+/// stops its process set, the drives brake) if the test ends before it does.
+struct Run {
+    child: std::process::Child,
+    out: std::path::PathBuf,
+}
+
+impl Run {
+    fn start(host: &Host, dir: &CellDir, domain: &TestDomain) -> Self {
+        let out = dir.0.join("run.out");
+        let file = std::fs::File::create(&out).unwrap();
+        let child = host
+            .command(env!("CARGO_BIN_EXE_sandcell"))
+            .args(["run", "--config", &dir.config()])
+            .envs(domain.env())
+            .stdin(Stdio::null())
+            .stdout(file.try_clone().unwrap())
+            .stderr(file)
+            .spawn()
+            .unwrap();
+        Self { child, out }
+    }
+
+    /// Waits for the run's end: (success, what it printed); stopped and failed after `timeout`.
+    fn wait(&mut self, timeout: Duration) -> (bool, String) {
+        let deadline = Instant::now() + timeout;
+        let status = loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                break status;
+            }
+            let text = std::fs::read_to_string(&self.out).unwrap_or_default();
+            assert!(
+                Instant::now() < deadline,
+                "`sandcell run` still ran after {timeout:?}:\n{text}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        (status.success(), std::fs::read_to_string(&self.out).unwrap_or_default())
+    }
+}
+
+impl Drop for Run {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            // SAFETY: kill has no memory preconditions; the pid is this test's child.
+            unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+            let deadline = Instant::now() + Duration::from_secs(30);
+            while matches!(self.child.try_wait(), Ok(None)) && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
 #[test]
 fn a_plant_of_three_cells_on_zenoh() {
     if !root_user() {
@@ -166,20 +226,13 @@ fn a_plant_of_three_cells_on_zenoh() {
         ));
         std::fs::write(dir.config(), text).unwrap();
     }
-    let domains: Vec<Arc<TestDomain>> =
-        names.iter().map(|n| Arc::new(TestDomain::new(&n.replace('-', "")))).collect();
-    let runs: Vec<_> = cells
+    let domains: Vec<TestDomain> =
+        names.iter().map(|n| TestDomain::new(&n.replace('-', ""))).collect();
+    let mut runs: Vec<Run> = cells
         .iter()
         .zip(&dirs)
         .zip(&domains)
-        .map(|((host, dir), domain)| {
-            let command = host.command(env!("CARGO_BIN_EXE_sandcell"));
-            let config = dir.config();
-            let domain = Arc::clone(domain);
-            std::thread::spawn(move || {
-                run_command_to_end(command, &domain, &config, Duration::from_secs(600))
-            })
-        })
+        .map(|((host, dir), domain)| Run::start(host, dir, domain))
         .collect();
 
     // The plant, from the viewer's host.
@@ -239,6 +292,7 @@ fn a_plant_of_three_cells_on_zenoh() {
     for sample in samples.iter().filter(|s| s.get("topic").is_some()) {
         let ns = sample["stamp_ns"].as_u64().unwrap();
         match sample["topic"].as_str().unwrap() {
+            "diagnostics" => {}
             "joint_states" => {
                 assert_eq!(sample["name"], serde_json::json!(["x", "y", "theta1", "theta2"]));
                 if let Some(local) = local_joints.get(&ns) {
@@ -258,6 +312,17 @@ fn a_plant_of_three_cells_on_zenoh() {
         }
     }
     assert!(joints >= 10 && wrenches >= 10, "matched {joints} joint states, {wrenches} wrenches");
+    // Every service's health on /diagnostics, once a second.
+    let diagnostics: Vec<&Value> = samples.iter().filter(|s| s["topic"] == "diagnostics").collect();
+    assert!(!diagnostics.is_empty(), "no /diagnostics in {} samples", samples.len());
+    let statuses = diagnostics.last().unwrap()["statuses"].as_array().unwrap();
+    for service in ["sandcell/gateway", "sandcell/controller", "sandcell/sim", "sandcell/modeler"] {
+        let status = statuses.iter().find(|s| s["name"] == service);
+        assert!(
+            status.is_some_and(|s| s["level"] == 0 && s["values"]["pid"].as_str().is_some()),
+            "{service} on /diagnostics: {statuses:?}"
+        );
+    }
     let tokens = samples.iter().find_map(|s| s.get("tokens")).unwrap();
     let tokens: Vec<&str> =
         tokens.as_array().unwrap().iter().map(|t| t.as_str().unwrap()).collect();
@@ -272,6 +337,37 @@ fn a_plant_of_three_cells_on_zenoh() {
             )),
         "the joint states publisher's token: {tokens:?}"
     );
+
+    // record and top over the network.
+    let remote = dirs[0].0.join("remote.mcap");
+    let recorded_remotely = cellscope(
+        &viewer,
+        &[
+            "--zenoh",
+            &endpoint,
+            "--cell",
+            "cell-a",
+            "record",
+            "-o",
+            remote.to_str().unwrap(),
+            "sandcell/sensor/wrench",
+            "--duration-s",
+            "2",
+        ],
+    );
+    assert!(recorded_remotely.0, "{recorded_remotely:?}");
+    let remote_wrenches = recorded(&remote, "sandcell/sensor/wrench");
+    assert!(remote_wrenches.len() >= 20, "{} wrenches recorded over Zenoh", remote_wrenches.len());
+    let top = cellscope(
+        &viewer,
+        &["--zenoh", &endpoint, "--cell", "cell-a", "top", "--frames", "1", "--refresh-ms", "1500"],
+    );
+    assert!(top.0, "{top:?}");
+    for expected in
+        ["cell cell-a on Zenoh", "gateway", "controller", "sandcell/sensor/wrench (Zenoh)"]
+    {
+        assert!(top.1.contains(expected), "{expected:?} not in\n{}", top.1);
+    }
 
     // Commands. Without credentials, through the router: dropped by cell-a's access control.
     let refused =
@@ -354,8 +450,8 @@ fn a_plant_of_three_cells_on_zenoh() {
     println!("cell-c shown lost {lost_after:?} after its gateway was killed, and back");
 
     // Every batch ends done, undisturbed.
-    for (run, dir) in runs.into_iter().zip(&dirs) {
-        let (ok, out) = run.join().unwrap();
+    for (run, dir) in runs.iter_mut().zip(&dirs) {
+        let (ok, out) = run.wait(Duration::from_secs(600));
         assert!(ok, "{out}");
         dir.assert_watch_box_batch_done();
     }

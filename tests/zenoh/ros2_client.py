@@ -1,7 +1,7 @@
 """An independent ROS 2 client of a sandcell gateway: Python's eclipse-zenoh for the transport and
 rosbags for the message types, their CDR and their type hashes (no ROS 2 installed).
 
-Subscribes to the gateway's JointState and WrenchStamped topics in rmw_zenoh's conventions
+Subscribes to the gateway's JointState, WrenchStamped and DiagnosticArray topics in rmw_zenoh's conventions
 (key <domain>/<topic>/<dds type>/<RIHS01 hash computed by rosbags>), checks each sample's
 attachment (sequence number, source time, gid), decodes it and prints one JSON line per sample;
 then prints the ROS 2 liveliness tokens it finds. Usage:
@@ -24,7 +24,8 @@ store = get_typestore(Stores.ROS2_JAZZY)
 
 def key(topic, msgtype):
     pkg, _, name = msgtype.split("/")
-    return f"0/{namespace.strip('/')}/{topic}/{pkg}::msg::dds_::{name}_/{store.hash_rihs01(msgtype)}"
+    full = topic.strip("/") if topic.startswith("/") else f"{namespace.strip('/')}/{topic}"
+    return f"0/{full}/{pkg}::msg::dds_::{name}_/{store.hash_rihs01(msgtype)}"
 
 
 config = zenoh.Config()
@@ -58,7 +59,11 @@ def handler(topic, msgtype):
         msg = store.deserialize_cdr(sample.payload.to_bytes(), msgtype)
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         line = {"topic": topic, "seq": seq, "stamp_ns": stamp_ns, "frame": msg.header.frame_id}
-        if topic == "joint_states":
+        if topic == "diagnostics":
+            line.update(statuses=[{"name": st.name, "level": int(st.level), "message": st.message,
+                                   "values": {kv.key: kv.value for kv in st.values}}
+                                  for st in msg.status])
+        elif topic == "joint_states":
             line.update(name=list(msg.name), position=msg.position.tolist(),
                         velocity=msg.velocity.tolist(), effort=msg.effort.tolist())
         else:
@@ -74,6 +79,8 @@ subscribers = [
                                handler("joint_states", "sensor_msgs/msg/JointState")),
     session.declare_subscriber(key("wrench", "geometry_msgs/msg/WrenchStamped"),
                                handler("wrench", "geometry_msgs/msg/WrenchStamped")),
+    session.declare_subscriber(key("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
+                               handler("diagnostics", "diagnostic_msgs/msg/DiagnosticArray")),
 ]
 time.sleep(seconds)
 tokens = sorted(str(reply.ok.key_expr) for reply in session.liveliness().get("@ros2_lv/0/**", timeout=5.0) if reply.ok)
