@@ -114,15 +114,23 @@ pub fn pip_install_all(dir: &Path, packages: &[&str]) -> PathBuf {
 
 /// `packages` from PyPI, installed once per build into the tests' own temporary folder
 /// `CARGO_TARGET_TMPDIR/<folder>`; `module` is a folder the install makes (its presence says
-/// the install is whole).
+/// the install is whole). Tests of one binary that ask at once wait for one install; another
+/// test binary installing the same folder meanwhile stages its own copy and the first whole
+/// one stays.
 pub fn site_packages(packages: &[&str], folder: &str, module: &str) -> PathBuf {
+    static INSTALLING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one_at_a_time = INSTALLING.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     let site = Path::new(env!("CARGO_TARGET_TMPDIR")).join(folder);
     if !site.join(module).is_dir() {
         let staging = site.with_extension(format!("part-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&staging);
         let installed = pip_install_all(&staging, packages);
-        let _ = std::fs::remove_dir_all(&site);
-        std::fs::rename(&installed, &site).unwrap();
+        if !site.join(module).is_dir() {
+            let _ = std::fs::remove_dir_all(&site);
+            std::fs::rename(&installed, &site).unwrap_or_else(|e| {
+                panic!("moving {} to {}: {e}", installed.display(), site.display())
+            });
+        }
         let _ = std::fs::remove_dir_all(&staging);
     }
     site
