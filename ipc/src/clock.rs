@@ -14,6 +14,17 @@ pub fn mono_now_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// The cell's real-time limits (CELL.md's defaults): what a host that stalls the cell's
+/// processes runs into, in the order it does.
+pub mod limits {
+    /// The 1 kHz tick: a wake-up later than this is a missed tick.
+    pub const TICK_NS: u64 = 1_000_000;
+    /// The controller's limit for the age of a joint state: a safe stop past it.
+    pub const STATE_STALE_NS: u64 = 3_000_000;
+    /// The drives' command watchdog: they brake without a command for this long.
+    pub const DRIVE_WATCHDOG_NS: u64 = 5_000_000;
+}
+
 /// How the cell's time advances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]

@@ -238,6 +238,8 @@ impl Describe for CellState {
             "belt": (self.machine_known & machine_known::BELT != 0)
                 .then(|| belt(self.belt_flags, self.belt_fault_code, self.belt_frequency_hz)),
             "services": services,
+            "slips": self.slips, "slipped_ms": self.slipped_ns as f64 * 1e-6,
+            "host_stalls": self.host_stalls,
         })
     }
 }
@@ -250,6 +252,8 @@ impl Describe for Heartbeat {
             "ticks": self.ticks, "deadline_misses": self.deadline_misses,
             "max_tick_us": self.max_tick_ns as f64 * 1e-3,
             "mean_tick_us": self.mean_tick_ns as f64 * 1e-3, "fault": self.fault.as_str(),
+            "max_late_us": self.max_late_ns as f64 * 1e-3, "slips": self.slips,
+            "slipped_ms": self.slipped_ns as f64 * 1e-6,
         })
     }
 }

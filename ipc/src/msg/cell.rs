@@ -126,6 +126,14 @@ pub struct CellState {
     pub machine_known: u32,
     /// The belt motor's frequency, Hz.
     pub belt_frequency_hz: f64,
+    /// Cell time the simulator left out over its own stalls in this batch, ns (see
+    /// [`super::Heartbeat::slips`]).
+    pub slipped_ns: u64,
+    /// Times it did.
+    pub slips: u32,
+    /// Safe stops of the current object whose only cause was the host (a late or missing
+    /// joint command or state), recovered against their own budget.
+    pub host_stalls: u32,
 }
 
 /// Bits of [`CellState::machine_known`].
@@ -187,6 +195,9 @@ impl CellState {
             lines.push(format!("fault: {}", self.fault.as_str()));
         }
         lines.extend(self.machine_lines());
+        if let Some(host) = self.host_line() {
+            lines.push(host);
+        }
         for s in self.services() {
             let pid = if s.pid == 0 { "-".to_owned() } else { s.pid.to_string() };
             let age = if s.heartbeat_age_ms == u32::MAX {
@@ -206,6 +217,23 @@ impl CellState {
 }
 
 impl CellState {
+    /// What the host cost the batch, once it cost anything: `host: cell time slipped 41
+    /// times, 212 ms in all; 2 host stalls on this object`.
+    pub fn host_line(&self) -> Option<String> {
+        let mut parts = Vec::new();
+        if self.slips > 0 {
+            parts.push(format!(
+                "cell time slipped {} times, {:.0} ms in all",
+                self.slips,
+                self.slipped_ns as f64 * 1e-6
+            ));
+        }
+        if self.host_stalls > 0 {
+            parts.push(format!("{} host stall(s) on this object", self.host_stalls));
+        }
+        (!parts.is_empty()).then(|| format!("host: {}", parts.join("; ")))
+    }
+
     /// The I/O module's signals and the belt in words, once the supervisor has seen them:
     /// `io: in: gripper_closed …; out: …` and `belt: running at speed, 50.0 Hz`.
     pub fn machine_lines(&self) -> Vec<String> {

@@ -37,6 +37,21 @@ pub mod safety_flags {
     /// The safety circuit cut the drives' torque (the emergency-stop chain opened), running
     /// or not.
     pub const SAFE_TORQUE_OFF: u32 = 1 << 7;
+    /// The drives braked because their command watchdog ran out (set with
+    /// [`DRIVES_BRAKED`]): no command came in time.
+    pub const DRIVE_WATCHDOG: u32 = 1 << 8;
+    /// The causes a stalled host alone can make: a command or a state that came late or not
+    /// at all. A stop with no other flag is a host stall to the supervisor.
+    pub const HOST_CAUSES: u32 = STALE_JOINT_STATE | STALE_WRENCH | DRIVES_BRAKED | DRIVE_WATCHDOG;
+
+    /// True for a stop whose only causes are lateness ([`HOST_CAUSES`]; drives braked only
+    /// by their watchdog).
+    pub fn host_stall_only(bits: u32) -> bool {
+        bits != 0
+            && bits & !HOST_CAUSES == 0
+            && (bits & DRIVES_BRAKED == 0 || bits & DRIVE_WATCHDOG != 0)
+    }
+
     /// How [`describe`] names [`SAFE_TORQUE_OFF`].
     pub const SAFE_TORQUE_OFF_TEXT: &str = "safe torque off (emergency stop)";
 
@@ -51,6 +66,7 @@ pub mod safety_flags {
             (DRIVES_BRAKED, "drives braked"),
             (SENSOR_FAULT, "sensor fault"),
             (SAFE_TORQUE_OFF, SAFE_TORQUE_OFF_TEXT),
+            (DRIVE_WATCHDOG, "drive watchdog"),
         ];
         let words: Vec<&str> =
             names.iter().filter(|(bit, _)| bits & bit != 0).map(|(_, name)| *name).collect();
@@ -97,3 +113,22 @@ impl ControllerStatus {
 }
 
 impl_stamped!(ControllerStatus);
+
+#[cfg(test)]
+mod tests {
+    use super::safety_flags::*;
+
+    #[test]
+    fn only_lateness_is_a_host_stall() {
+        assert!(host_stall_only(STALE_JOINT_STATE));
+        assert!(host_stall_only(STALE_WRENCH | STALE_JOINT_STATE));
+        assert!(host_stall_only(DRIVES_BRAKED | DRIVE_WATCHDOG));
+        // Drives braked for another reason (a brake request, a hand on the drive) are not.
+        assert!(!host_stall_only(DRIVES_BRAKED));
+        assert!(!host_stall_only(0));
+        for other in [FORCE_LIMIT, JOINT_LIMIT, NON_FINITE, SENSOR_FAULT, SAFE_TORQUE_OFF] {
+            assert!(!host_stall_only(other | STALE_JOINT_STATE), "{}", describe(other));
+        }
+        assert_eq!(describe(DRIVES_BRAKED | DRIVE_WATCHDOG), "drives braked, drive watchdog");
+    }
+}

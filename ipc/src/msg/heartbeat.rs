@@ -45,6 +45,15 @@ pub struct Heartbeat {
     pub state: u32,
     /// Why the service is degraded; empty otherwise.
     pub fault: MessageText,
+    /// The latest any wake-up of its loop came against its deadline since start, ns (0 for a
+    /// loop without deadlines): how long the host kept it off the CPU at worst.
+    pub max_late_ns: u64,
+    /// Times the simulator slipped cell time over a stall of its own since start (each a
+    /// wake-up late by a tick or more, which the simulated hardware could not have run in
+    /// either); 0 for every other service.
+    pub slips: u64,
+    /// Cell time those slips left out, ns.
+    pub slipped_ns: u64,
 }
 
 impl Heartbeat {

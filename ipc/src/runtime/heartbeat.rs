@@ -28,6 +28,9 @@ pub struct HeartbeatSender {
     sum_tick_ns: u64,
     ticks_since_beat: u64,
     last_sent_mono_ns: Option<u64>,
+    max_late_ns: u64,
+    slips: u64,
+    slipped_ns: u64,
 }
 
 impl HeartbeatSender {
@@ -45,6 +48,9 @@ impl HeartbeatSender {
             sum_tick_ns: 0,
             ticks_since_beat: 0,
             last_sent_mono_ns: None,
+            max_late_ns: 0,
+            slips: 0,
+            slipped_ns: 0,
         })
     }
 
@@ -89,6 +95,17 @@ impl HeartbeatSender {
         self.deadline_misses += missed;
     }
 
+    /// Takes note of a wake-up `late_ns` after its deadline (the worst is reported).
+    pub fn record_lateness(&mut self, late_ns: u64) {
+        self.max_late_ns = self.max_late_ns.max(late_ns);
+    }
+
+    /// Counts one slip of cell time by `slipped_ns` (the simulator's own stall).
+    pub fn record_slip(&mut self, slipped_ns: u64) {
+        self.slips += 1;
+        self.slipped_ns += slipped_ns;
+    }
+
     /// Ticks counted so far.
     pub fn ticks(&self) -> u64 {
         self.ticks
@@ -122,6 +139,9 @@ impl HeartbeatSender {
             pid: self.pid,
             state: self.state.code(),
             fault: self.fault,
+            max_late_ns: self.max_late_ns,
+            slips: self.slips,
+            slipped_ns: self.slipped_ns,
             ..Heartbeat::default()
         };
         heartbeat.stamp.cell_time_ns = cell_time_ns;
