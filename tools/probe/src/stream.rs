@@ -42,9 +42,8 @@ pub(crate) fn stream(args: StreamArgs) -> anyhow::Result<()> {
     let mut rt = start("probe-stream")?;
     let realtime = args.realtime_priority.map(|priority| {
         sandcell_ipc::runtime::enable_realtime(&sandcell_ipc::runtime::RealtimeConfig {
-            enabled: true,
             priority,
-            lock_memory: true,
+            ..Default::default()
         })
     });
     let mut sender = WRENCH.sender(&rt.node)?;
