@@ -71,7 +71,7 @@ pub struct DriveParams {
 impl Default for DriveParams {
     fn default() -> Self {
         Self {
-            watchdog_ms: 5,
+            watchdog_ms: sandcell_ipc::clock::limits::DRIVE_WATCHDOG_NS / 1_000_000,
             substeps: 4,
             hold_kp: [2.0e5, 2.0e5, 4000.0, 1000.0],
             hold_kd: [4000.0, 4000.0, 19.0, 3.2],

@@ -81,6 +81,13 @@ pub struct SimArgs {
         value_parser = parse_device
     )]
     pub serve: Vec<SimDevice>,
+    /// In realtime, step the ticks this process missed over a stall of its own (the robot
+    /// holding the previous command, the watchdog running) instead of slipping cell time by
+    /// the stall. Without it the simulator slips whenever it serves the robot, the sensor, the
+    /// I/O module and the belt itself (with a hardware device in the cell, real time goes on
+    /// and nothing slips).
+    #[arg(long)]
+    pub no_slip: bool,
 }
 
 /// The environment variable that names another part for the simulator to mount (`--part`).
@@ -238,7 +245,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         World::at_power_on(config.clone(), object)
     };
     let result = if config.ethercat.interface.is_empty() {
-        tick_loop(&mut rt, &mut world, &mut served, &snapshot_rx, args.max_ticks)
+        tick_loop(&mut rt, &mut world, &mut served, &snapshot_rx, args.max_ticks, !args.no_slip)
     } else {
         ethercat_loop(&mut rt, &mut world, &mut served, &snapshot_rx, args.max_ticks)
     };
@@ -310,6 +317,12 @@ struct Served {
 }
 
 impl Served {
+    /// True when the simulator serves every device with a clock of its own (the robot, the
+    /// sensor, the I/O module and the belt): no hardware in the cell runs on while it stalls.
+    fn is_everything(&self) -> bool {
+        self.sensor.is_some() && self.io.is_some() && self.belt.is_some()
+    }
+
     /// Serves exactly the devices of `mask`: opens the ports of a device taken on, closes
     /// those of a device given up (its driver takes them over).
     fn set(&mut self, node: &sandcell_ipc::port::CellNode, mask: u32) -> anyhow::Result<()> {
@@ -364,6 +377,7 @@ fn tick_loop(
     served: &mut Served,
     snapshots: &Receiver<SnapshotRequest>,
     max_ticks: Option<u64>,
+    may_slip: bool,
 ) -> anyhow::Result<()> {
     let mut joint_state = JOINT_STATE.sender(&rt.node)?;
     let commands = JOINT_COMMAND.receiver(&rt.node, 16)?;
@@ -380,16 +394,20 @@ fn tick_loop(
     rt.heartbeat.set_state(ServiceState::Ready);
     rt.heartbeat.beat(0)?;
 
+    // Realtime: cell time is CLOCK_MONOTONIC less the time slipped over this process's own
+    // stalls.
+    let mut slipped_ns = 0u64;
+    let mut previous_body_ns = 0u64;
     while !rt.shutdown_requested() && max_ticks.is_none_or(|max| world.tick() < max) {
-        let started = mono_now_ns();
+        let mut started = mono_now_ns();
         let mut missed = 0;
-        let cell_time = |world: &World| match mode {
+        let cell_time = |world: &World, slipped_ns: u64| match mode {
             ClockMode::Lockstep => world.cell_time_ns(),
-            ClockMode::Realtime => mono_now_ns(),
+            ClockMode::Realtime => mono_now_ns() - slipped_ns,
         };
         match mode {
             ClockMode::Lockstep => {
-                publish(world, &mut joint_state, served, cell_time(world))?;
+                publish(world, &mut joint_state, served, cell_time(world, 0))?;
                 let answer = wait_for_command(
                     rt,
                     world,
@@ -411,7 +429,10 @@ fn tick_loop(
             }
             ClockMode::Realtime => {
                 let tick = ticker.wait();
+                // The tick's work, without the sleep before it.
+                started = mono_now_ns();
                 missed = tick.missed;
+                rt.heartbeat.record_lateness(tick.late_ns);
                 let mut newest = None;
                 while let Some(sample) = commands.receive()? {
                     if gate.admit(&commands, &sample, mono_now_ns()) {
@@ -421,19 +442,38 @@ fn tick_loop(
                 if let Some(command) = newest {
                     world.apply_command(&command);
                 }
-                // Every tick's state and wrench, stamped with the tick's own time: after a
-                // stall of this process the drive and sensor it stands for have still sampled
-                // at 1 kHz, and a consumer sees each sample (late), as from real hardware.
-                for i in 0..=tick.missed {
-                    world.step();
-                    let at = tick.deadline_ns + i * ticker.period_ns();
-                    publish(world, &mut joint_state, served, at)?;
+                // A stall of this process stalled the hardware it stands for as well (when it
+                // stands for all of it): cell time slips by the ticks missed, and the next tick
+                // follows the last one as if nothing had stopped. Otherwise every tick's state
+                // and wrench, stamped with the tick's own time: a real drive and sensor have
+                // still sampled at 1 kHz, and a consumer sees each sample (late).
+                let slip = may_slip && tick.missed > 0 && served.is_everything();
+                let steps = if slip { 1 } else { 1 + tick.missed };
+                let first = tick.deadline_ns - slipped_ns;
+                if slip {
+                    let slipped = tick.missed * ticker.period_ns();
+                    slipped_ns += slipped;
+                    rt.heartbeat.record_slip(slipped);
+                    // Whose stall: a tick whose own work ran past the next deadline, or the
+                    // host's (the process was not run).
+                    tracing::info!(
+                        late_us = tick.late_ns / 1_000,
+                        previous_tick_us = previous_body_ns / 1_000,
+                        "cell time slipped by {} ms",
+                        tick.missed
+                    );
                 }
-                serve(world, &rt.node, Some(&robot), &drills, served, snapshots, mono_now_ns())?;
+                for i in 0..steps {
+                    world.step();
+                    publish(world, &mut joint_state, served, first + i * ticker.period_ns())?;
+                }
+                let now = cell_time(world, slipped_ns);
+                serve(world, &rt.node, Some(&robot), &drills, served, snapshots, now)?;
             }
         }
-        rt.clock.observe(cell_time(world));
-        rt.heartbeat.record_tick(mono_now_ns() - started, missed);
+        rt.clock.observe(cell_time(world, slipped_ns));
+        previous_body_ns = mono_now_ns() - started;
+        rt.heartbeat.record_tick(previous_body_ns, missed);
         let fault = gate.fault(mono_now_ns());
         if fault != reported {
             rt.heartbeat.set_fault(fault.as_deref());
@@ -523,6 +563,7 @@ fn ethercat_loop(
             } else {
                 let tick = ticker.wait();
                 missed = tick.missed;
+                rt.heartbeat.record_lateness(tick.late_ns);
                 for i in 0..=tick.missed {
                     coupling.tick(world, lock(&segment).drives_mut());
                     publish_surroundings(world, served, tick.deadline_ns + i * ticker.period_ns())?;
