@@ -106,6 +106,7 @@ fn in_process(seconds: f64) -> (Vec<u64>, Vec<u64>, Vec<Fig11Row>) {
                 qd: state.qd,
                 braked: false,
                 torque_off: false,
+                watchdog: false,
                 wrench: Some((wrench.force, wrench.torque, wrench.stamp.cell_time_ns)),
                 sensor_fault: false,
             };

@@ -105,7 +105,7 @@ impl Default for ExecutorParams {
             law: LawParams::default(),
             force_limit_n: 80.0,
             contact_threshold_n: 2.0,
-            stale_ns: 3_000_000,
+            stale_ns: sandcell_ipc::clock::limits::STATE_STALE_NS,
             approach_overrun_m: 0.01,
             approach_speed_m_s: 0.01,
         }
@@ -171,6 +171,8 @@ pub struct Inputs {
     pub braked: bool,
     /// The drives report that the safety circuit cut their torque (safe torque off).
     pub torque_off: bool,
+    /// The drives report that their command watchdog tripped (no command in time).
+    pub watchdog: bool,
     /// The newest wrench: force and torque in the tool frame, and its cell time (ns); `None`
     /// before the first.
     pub wrench: Option<([f64; 3], [f64; 3], u64)>,
@@ -373,7 +375,8 @@ impl Executor {
             return self.safe_stop(stop::SAFE_TORQUE_OFF, now);
         }
         if inputs.braked && self.running.is_some() {
-            return self.safe_stop(stop::DRIVES_BRAKED, now);
+            let watchdog = if inputs.watchdog { stop::DRIVE_WATCHDOG } else { 0 };
+            return self.safe_stop(stop::DRIVES_BRAKED | watchdog, now);
         }
         // Before the first wrench (the sensor starts after the drives) an idle robot holds
         // without contact forces; a segment needs the sensor.
@@ -542,6 +545,7 @@ mod tests {
             qd: [0.0; 4],
             braked: false,
             torque_off: false,
+            watchdog: false,
             wrench: Some((force, [0.0; 3], t_ns)),
             sensor_fault: false,
         }

@@ -79,10 +79,68 @@ const KEPT_SEGMENTS: usize = 32;
 /// The period of the loop, s.
 const DT_S: f64 = 1e-3;
 
+/// The longest wait for a joint state in one round of the loop.
+const STATE_WAIT: Duration = Duration::from_millis(3);
+/// How much later than [`STATE_WAIT`] a round may wake before it counts as a stall of this
+/// process, ns.
+const ROUND_SLACK_NS: u64 = 1_000_000;
+
 /// A segment from the wire, with the face it concerns.
 struct Received {
     header: TrajectoryHeader,
     waypoints: Vec<Waypoint>,
+}
+
+/// How long an execution request waits for a segment the segments' thread has not handed
+/// over yet, ns.
+const SEGMENT_GRACE_NS: u64 = 1_000_000_000;
+
+/// Takes the planner's segments off shared memory and hands them to the 1 kHz loop, on a
+/// thread of its own under normal scheduling: a copy touches every page of the segment's slot
+/// (up to 65,536 waypoints, 6.8 MB), and on a host short of memory those first touches held
+/// the loop for 13 ms, long enough for the drives' watchdog. Ends when the process stops or
+/// the loop is gone.
+fn receive_segments(
+    domain: &Domain,
+    segments: &std::sync::mpsc::SyncSender<Received>,
+    stop: &std::sync::atomic::AtomicBool,
+) -> anyhow::Result<()> {
+    if let Err(error) = sandcell_ipc::runtime::normal_scheduling() {
+        tracing::warn!(%error, "the segments' thread keeps real-time scheduling");
+    }
+    let node = sandcell_ipc::runtime::create_node("controller-segments", domain)?;
+    let trajectories = TRAJECTORY.receiver(&node, 16)?;
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        trajectories.wait(Duration::from_millis(50))?;
+        while let Some(sample) = trajectories.receive()? {
+            let header = *sample.user_header();
+            let waypoints = sample
+                .payload()
+                .iter()
+                .map(|w| Waypoint { t_s: w.t_s, q: w.q, qd: w.qd, qdd: w.qdd })
+                .collect();
+            if segments.send(Received { header, waypoints }).is_err() {
+                return Ok(());
+            }
+        }
+    }
+    Ok(())
+}
+
+/// How the segments' thread ended.
+fn segments_result(thread: std::thread::JoinHandle<anyhow::Result<()>>) -> anyhow::Result<()> {
+    match thread.join() {
+        Ok(result) => result.map_err(|error| error.context("the segments' thread stopped")),
+        Err(_) => Err(anyhow::anyhow!("the segments' thread panicked")),
+    }
+}
+
+/// Why the segments' thread stopped, for the loop that lost it.
+fn segments_stopped(thread: std::thread::JoinHandle<anyhow::Result<()>>) -> anyhow::Error {
+    match segments_result(thread) {
+        Err(error) => error,
+        Ok(()) => anyhow::anyhow!("the segments' thread stopped"),
+    }
 }
 
 /// Runs the controller until SIGTERM/SIGINT.
@@ -103,7 +161,15 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
     let mut rt = Runtime::start(options)?;
     let states = JOINT_STATE.receiver(&rt.node, 16)?;
     let wrenches = WRENCH.receiver(&rt.node, 16)?;
-    let trajectories = TRAJECTORY.receiver(&rt.node, 16)?;
+    let (segment_sender, segments) = std::sync::mpsc::sync_channel(KEPT_SEGMENTS);
+    let segment_thread = {
+        let (domain, stop) = (rt.domain().clone(), rt.shutdown_flag());
+        std::thread::Builder::new()
+            .name("segments".into())
+            .spawn(move || receive_segments(&domain, &segment_sender, &stop))
+            .map_err(|e| anyhow::anyhow!("starting the segments' thread: {e}"))?
+    };
+    let mut deferred = Vec::new();
     let models = OBJECT_MODEL.receiver(&rt.node, 2)?;
     let mut commands = JOINT_COMMAND.sender(&rt.node)?;
     let mut status = CONTROLLER_STATUS.sender(&rt.node)?;
@@ -116,8 +182,17 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
     let mut last_state: Option<(u64, u64, u64)> = None; // (tick, cell ns, mono ns)
     rt.heartbeat.set_state(ServiceState::Ready);
     rt.heartbeat.beat(0)?;
+    // A round that comes later than its wait allows means the host did not run this process:
+    // the joint states' silence is then judged from the moment it runs again (the drive
+    // stalled with it, on a host that stalls them both, gets its full limit to be heard).
+    let mut resumed_ns = 0u64;
+    let mut round_ended = mono_now_ns();
     while !rt.shutdown_requested() {
-        states.wait(Duration::from_millis(3))?;
+        states.wait(STATE_WAIT)?;
+        let woke = mono_now_ns();
+        if woke.saturating_sub(round_ended) > STATE_WAIT.as_nanos() as u64 + ROUND_SLACK_NS {
+            resumed_ns = woke;
+        }
         while let Some(sample) = wrenches.receive()? {
             let w = sample.payload();
             wrench = Some((w.force, w.torque, w.stamp.cell_time_ns));
@@ -140,6 +215,7 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
                 qd: state.qd,
                 braked: state.drive_flags & drive_flags::BRAKED != 0,
                 torque_off: state.drive_flags & drive_flags::SAFE_TORQUE_OFF != 0,
+                watchdog: state.drive_flags & drive_flags::WATCHDOG_TRIPPED != 0,
                 wrench,
                 sensor_fault,
             };
@@ -154,15 +230,25 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
             )?;
             report = ended;
             rt.heartbeat.record_tick(mono_now_ns() - started, missed);
+            // How late this process took the state up: its own wake-up, on a host that stalls it.
+            rt.heartbeat.record_lateness(started.saturating_sub(state.stamp.publish_mono_ns));
             last_state = Some((state.tick, state.stamp.cell_time_ns, mono_now_ns()));
         } else if let Some((tick, cell_ns, mono_ns)) = last_state {
-            // No joint state: in realtime that is a fault after 3 ms.
+            // No joint state: in realtime that is a fault after 3 ms of silence this process
+            // was running to hear.
             let silent = mono_now_ns().saturating_sub(mono_ns);
-            if args.clock == ClockMode::Realtime && silent > params.stale_ns && exec.stopped() == 0
+            let awake_silent = mono_now_ns().saturating_sub(mono_ns.max(resumed_ns));
+            if args.clock == ClockMode::Realtime
+                && awake_silent > params.stale_ns
+                && exec.stopped() == 0
             {
                 let now = cell_ns + silent;
                 let (command, ended) = exec.joint_state_missing(now);
-                tracing::error!(silent_ms = silent as f64 * 1e-6, "joint state stale: safe stop");
+                tracing::error!(
+                    silent_ms = silent as f64 * 1e-6,
+                    awake_ms = awake_silent as f64 * 1e-6,
+                    "joint state stale: safe stop"
+                );
                 publish(&mut commands, &mut status, &command, tick + 1, now, mono_now_ns())?;
                 report = ended;
             }
@@ -171,29 +257,40 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
             finish(&server, &mut owed, &report)?;
         }
         // Requests first, then the segments: the planner publishes a segment before it replies,
-        // so every segment a request taken here names is already queued for the drain below.
-        let mut requests = Vec::new();
+        // so every segment a request taken here names is published already; the segments'
+        // thread may still be copying it, and a request for a segment not yet here waits for
+        // it (up to SEGMENT_GRACE) before it is refused.
+        let mut requests: Vec<(Request<ControllerRequest, ControllerReply>, u64)> =
+            std::mem::take(&mut deferred);
         while let Some(request) = server.receive()? {
-            requests.push(request);
+            requests.push((request, mono_now_ns()));
         }
-        while let Some(sample) = trajectories.receive()? {
-            let header = *sample.user_header();
-            let waypoints = sample
-                .payload()
-                .iter()
-                .map(|w| Waypoint { t_s: w.t_s, q: w.q, qd: w.qd, qdd: w.qdd })
-                .collect();
-            kept.retain(|r| r.header.segment_id != header.segment_id);
-            kept.push_back(Received { header, waypoints });
-            if kept.len() > KEPT_SEGMENTS {
-                kept.pop_front();
+        loop {
+            match segments.try_recv() {
+                Ok(received) => {
+                    kept.retain(|r| r.header.segment_id != received.header.segment_id);
+                    kept.push_back(received);
+                    if kept.len() > KEPT_SEGMENTS {
+                        kept.pop_front();
+                    }
+                }
+                Err(std::sync::mpsc::TryRecvError::Empty) => break,
+                Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                    return Err(segments_stopped(segment_thread));
+                }
             }
         }
         if let Some(m) = models.latest()? {
             model = Some(m);
         }
-        for request in requests {
+        for (request, taken_ns) in requests {
             let asked = *request.payload();
+            let unknown = ControllerOp::from_code(asked.op) == Some(ControllerOp::Execute)
+                && !kept.iter().any(|r| r.header.segment_id == asked.segment_id);
+            if unknown && mono_now_ns().saturating_sub(taken_ns) < SEGMENT_GRACE_NS {
+                deferred.push((request, taken_ns));
+                continue;
+            }
             let mut reply = ControllerReply {
                 request_id: asked.request_id,
                 segment_id: asked.segment_id,
@@ -268,6 +365,13 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
             ServiceState::Ready
         });
         rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
+        round_ended = mono_now_ns();
+    }
+    // The thread sees the stop within its 50 ms wait (or its closed channel) and removes its
+    // node.
+    drop(segments);
+    if let Err(error) = segments_result(segment_thread) {
+        tracing::warn!(%error, "at shutdown");
     }
     rt.stop();
     Ok(())

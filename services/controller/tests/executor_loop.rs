@@ -94,6 +94,7 @@ impl Cell {
             qd: state.qd,
             braked: state.drive_flags & sandcell_ipc::msg::drive_flags::BRAKED != 0,
             torque_off: state.drive_flags & sandcell_ipc::msg::drive_flags::SAFE_TORQUE_OFF != 0,
+            watchdog: state.drive_flags & sandcell_ipc::msg::drive_flags::WATCHDOG_TRIPPED != 0,
             wrench: self.last_wrench,
             sensor_fault: false,
         };

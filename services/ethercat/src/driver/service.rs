@@ -160,6 +160,7 @@ impl Driver {
             if self.clock == ClockMode::Realtime {
                 let tick = ticker.wait();
                 missed = tick.missed;
+                rt.heartbeat.record_lateness(tick.late_ns);
                 self.late_cycles += tick.missed;
                 deadline_ns = tick.deadline_ns + tick.missed * self.cycle_ns;
                 self.take_newest_command()?;
