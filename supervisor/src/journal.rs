@@ -585,14 +585,35 @@ pub struct ObjectReport {
     pub wall_s: f64,
     /// The object is done.
     pub done: bool,
+    /// Safe stops on the object that the job recovered (host stalls not among them).
+    pub safe_stops: u32,
+    /// The host stalls recovered on the object, each as the controller gave it.
+    pub host_stalls: Vec<String>,
 }
+
+/// How the journal's incident records tell a host stall (the supervisor's text for one).
+pub const HOST_STALL_PREFIX: &str = "host stall: ";
 
 /// The per-object report of a batch's records.
 pub fn report(records: &[Record]) -> Vec<ObjectReport> {
     let mut objects: BTreeMap<u32, ObjectReport> = BTreeMap::new();
     let mut forces: BTreeMap<u32, Vec<(f64, f64, f64)>> = BTreeMap::new();
+    // Incidents name no object: they belong to the one started last.
+    let mut current = None;
     for record in records {
         match record {
+            Record::ObjectStarted { object } => current = Some(*object),
+            Record::Incident { what, .. } if current.is_some() => {
+                let object = current.unwrap_or_default();
+                let o = objects
+                    .entry(object)
+                    .or_insert_with(|| ObjectReport { object, ..Default::default() });
+                if let Some(why) = what.strip_prefix(HOST_STALL_PREFIX) {
+                    o.host_stalls.push(why.to_owned());
+                } else if what.starts_with("the controller") {
+                    o.safe_stops += 1;
+                }
+            }
             // The faces done on another part do not count for the object.
             Record::NewPart { object } => {
                 objects.remove(object);
@@ -657,12 +678,13 @@ pub fn report(records: &[Record]) -> Vec<ObjectReport> {
 /// The report as a table.
 pub fn format_report(lines: &[ObjectReport]) -> String {
     let mut out = String::from(
-        "object  faces passed  rework  not reachable  attempts  contact force (N)   cell time   \
-         wall time\n",
+        "object  faces passed  rework  not reachable  attempts  contact force (N)   safe stops  \
+         host stalls   cell time   wall time\n",
     );
     for o in lines {
         out.push_str(&format!(
-            "{:>6}  {:>12}  {:>6}  {:>13}  {:>8}  {:>8.2} ± {:<6.2}  {:>8.1} s  {:>8.1} s{}\n",
+            "{:>6}  {:>12}  {:>6}  {:>13}  {:>8}  {:>8.2} ± {:<6.2}  {:>10}  {:>11}  {:>8.1} s  \
+             {:>8.1} s{}\n",
             o.object + 1,
             o.passed,
             o.rework,
@@ -670,9 +692,18 @@ pub fn format_report(lines: &[ObjectReport]) -> String {
             o.attempts,
             o.force_mean_n,
             o.force_std_n,
+            o.safe_stops,
+            o.host_stalls.len(),
             o.cell_s,
             o.wall_s,
             if o.done { "" } else { "  (not done)" }
+        ));
+    }
+    for o in lines.iter().filter(|o| !o.host_stalls.is_empty()) {
+        out.push_str(&format!(
+            "object {}: host stalls (recovered): {}\n",
+            o.object + 1,
+            o.host_stalls.join("; ")
         ));
     }
     for o in lines.iter().filter(|o| !o.unreachable.is_empty()) {
@@ -941,5 +972,33 @@ mod tests {
         assert!((o.force_mean_n + 25.0).abs() < 1e-12);
         assert!((o.force_std_n - 2f64.sqrt()).abs() < 1e-12, "{}", o.force_std_n);
         assert!(format_report(&lines).contains("-25.00 ± 1.41"));
+    }
+
+    #[test]
+    fn the_report_counts_each_objects_safe_stops_and_host_stalls() {
+        let incident = |what: &str| Record::Incident {
+            state: "sanding".into(),
+            service: "controller".into(),
+            what: what.into(),
+        };
+        let records = vec![
+            incident("the controller stopped segment 1: force limit"),
+            Record::ObjectStarted { object: 0 },
+            incident("host stall: the controller stopped segment 5: stale joint state"),
+            incident("the controller stopped segment 6: force limit"),
+            incident("planner: it died; recovery: Retry"),
+            Record::ObjectDone { object: 0, cell_s: 30.0, wall_s: 3.0 },
+            Record::ObjectStarted { object: 1 },
+            incident("host stall: the controller stopped segment 9: drives braked, drive watchdog"),
+        ];
+        let lines = report(&records);
+        assert_eq!(lines[0].safe_stops, 1);
+        assert_eq!(lines[0].host_stalls, ["the controller stopped segment 5: stale joint state"]);
+        assert_eq!((lines[1].safe_stops, lines[1].host_stalls.len()), (0, 1));
+        let text = format_report(&lines);
+        assert!(text.contains("safe stops  host stalls"), "{text}");
+        assert!(
+            text.contains("object 2: host stalls (recovered): the controller stopped segment 9")
+        );
     }
 }

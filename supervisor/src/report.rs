@@ -254,6 +254,26 @@ pub enum Event {
         /// Why.
         why: String,
     },
+    /// The controller stopped the robot because a command or a state came late (the host did
+    /// not run the cell in time), with nothing else wrong: recovered as a safe stop, counted
+    /// against the object's budget of host stalls.
+    HostStall {
+        /// The job state.
+        state: String,
+        /// Why, as the controller said.
+        why: String,
+        /// Host stalls on the object so far, and how many the config allows.
+        count: u32,
+        budget: u32,
+    },
+    /// What the host did to the cell's timing over the batch, once it ends.
+    Host {
+        /// Times the simulator slipped cell time over its own stalls, and the time left out.
+        slips: u64,
+        slipped_ms: f64,
+        /// Each limit the host broke: which loop, by how much.
+        broken: Vec<String>,
+    },
     /// A safe stop was recovered.
     Recovered {
         /// The state the job goes on from.
@@ -475,6 +495,22 @@ impl Event {
                 format!("  removed what {nodes} dead node(s) left ({service})")
             }
             Event::SafeStop { state, why } => format!("{state}: safe stop: {why}"),
+            Event::HostStall { state, why, count, budget } => format!(
+                "{state}: host stall {count} of {budget} on this object (recovered as a safe \
+                 stop): {why}"
+            ),
+            Event::Host { slips: 0, broken, .. } if broken.is_empty() => return None,
+            Event::Host { slips, slipped_ms, broken } => {
+                let mut lines = Vec::new();
+                if *slips > 0 {
+                    lines.push(format!(
+                        "host: cell time slipped {slips} times, {slipped_ms:.0} ms in all (the \
+                         simulator's own stalls)"
+                    ));
+                }
+                lines.extend(broken.iter().map(|b| format!("host: {b}")));
+                lines.join("\n")
+            }
             Event::Recovered { resume } => format!("recovered: going on from {resume}"),
             Event::Replanning => "  the planner restarted: planning again".to_owned(),
             Event::Rebiasing => "  the force sensor restarted: biasing it again".to_owned(),

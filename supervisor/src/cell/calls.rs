@@ -109,10 +109,13 @@ impl Cell {
             self.wait(Role::Controller, generation, &client, &pending, Duration::from_secs(10))?;
         if !accepted.status.is_ok() && accepted.safety_flags != 0 {
             // Stopped again since the reset (the cause is not gone): a safe stop, counted.
-            return Err(Interrupt::SafeStopped(format!(
-                "the controller refused segment {segment_id}, it is in a safe stop: {}",
-                safety_flags::describe(accepted.safety_flags)
-            )));
+            return Err(Interrupt::SafeStopped {
+                why: format!(
+                    "the controller refused segment {segment_id}, it is in a safe stop: {}",
+                    safety_flags::describe(accepted.safety_flags)
+                ),
+                flags: accepted.safety_flags,
+            });
         }
         self.check_ok("controller", &accepted.status)?;
         let done =
@@ -122,10 +125,13 @@ impl Cell {
                 self.check_ok("controller", &done.status)?;
                 Ok(done)
             }
-            Some(SegmentOutcome::SafeStopped) => Err(Interrupt::SafeStopped(format!(
-                "the controller stopped segment {segment_id}: {}",
-                safety_flags::describe(done.safety_flags)
-            ))),
+            Some(SegmentOutcome::SafeStopped) => Err(Interrupt::SafeStopped {
+                why: format!(
+                    "the controller stopped segment {segment_id}: {}",
+                    safety_flags::describe(done.safety_flags)
+                ),
+                flags: done.safety_flags,
+            }),
             other => Err(Interrupt::Fatal(format!(
                 "segment {segment_id} ended {:?}",
                 other.map(|o| o.name())

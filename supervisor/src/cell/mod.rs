@@ -30,6 +30,7 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
+use sandcell_ipc::msg::safety_flags;
 use sandcell_ipc::msg::{
     BeltRequest, BeltState, CellState, ControllerReply, ControllerRequest, DeviceReply,
     DeviceRequest, InspectorReply, InspectorRequest, IoRequest, IoState, JobState as State,
@@ -46,7 +47,7 @@ use sandcell_ipc::services::{
 use crate::config::{CellConfig, CellDigest};
 use crate::journal::{Journal, Record};
 use crate::machine::{Event, Job, Recovery, Role, recovery, robot_moves};
-use crate::process::ProcessManager;
+use crate::process::{LoopTiming, ProcessManager};
 use crate::report::{self, FaceRef, Reporter};
 use crate::wall::now_unix_s;
 
@@ -65,8 +66,9 @@ enum Interrupt {
     Lost { service: String, role: Role, why: String, failed: Option<u64> },
     /// A service's restart budget is used up, or something else the job cannot recover from.
     Fatal(String),
-    /// The robot was stopped by the controller's safety checks.
-    SafeStopped(String),
+    /// The robot was stopped by the controller's safety checks: why, and the controller's
+    /// `safety_flags`.
+    SafeStopped { why: String, flags: u32 },
     /// A service refused or failed the request; the message says why.
     Refused { service: String, status: String },
     /// The operator aborted the batch.
@@ -110,6 +112,9 @@ struct ObjectWork {
     cell_s: f64,
     /// Safe stops in a row (see [`MAX_SAFE_STOPS_IN_A_ROW`]).
     safe_stops: u32,
+    /// Safe stops of the object that the host alone caused (see
+    /// `batch.host-stalls-per-object`).
+    host_stalls: u32,
     /// The object's model, for naming its faces.
     model: Option<Box<ObjectModel>>,
 }
@@ -436,14 +441,17 @@ impl Cell {
         // A controller stopped by the safety circuit (the drives lost their torque): the
         // safety stop it is.
         let interrupt = match interrupt {
-            Interrupt::SafeStopped(why) if self.safety.is_none() => match self.safety_cause_now() {
-                Some(cause) => Interrupt::Safety(cause),
-                // The drives said so before the I/O state came: an emergency stop all the same.
-                None if why.contains(sandcell_ipc::msg::safety_flags::SAFE_TORQUE_OFF_TEXT) => {
-                    Interrupt::Safety(safety::SafetyCause::EmergencyStop)
+            Interrupt::SafeStopped { why, flags } if self.safety.is_none() => {
+                match self.safety_cause_now() {
+                    Some(cause) => Interrupt::Safety(cause),
+                    // The drives said so before the I/O state came: an emergency stop all the
+                    // same.
+                    None if flags & safety_flags::SAFE_TORQUE_OFF != 0 => {
+                        Interrupt::Safety(safety::SafetyCause::EmergencyStop)
+                    }
+                    None => Interrupt::SafeStopped { why, flags },
                 }
-                None => Interrupt::SafeStopped(why),
-            },
+            }
             other => other,
         };
         match interrupt {
@@ -533,7 +541,33 @@ impl Cell {
                 self.apply(Event::Pause)?;
                 Ok(None)
             }
-            Interrupt::SafeStopped(why) => {
+            // Nothing wrong but lateness (the drives' watchdog, a stale state or wrench): the
+            // host did not run the cell in time. Recovered the same way, counted against the
+            // object's own budget.
+            Interrupt::SafeStopped { why, flags } if safety_flags::host_stall_only(flags) => {
+                self.work.host_stalls += 1;
+                let what = format!("{}{why}", crate::journal::HOST_STALL_PREFIX);
+                self.incident(&self.service_of(Role::Controller), &what);
+                let budget = self.config.batch.host_stalls_per_object;
+                if self.work.host_stalls > budget {
+                    let reason = format!(
+                        "{} host stalls on this object, more than batch.host-stalls-per-object \
+                         = {budget}; the last: {why}; `sandcell probe rt` measures this host",
+                        self.work.host_stalls
+                    );
+                    return self.fault(&reason).map(Some);
+                }
+                self.emit(report::Event::HostStall {
+                    state: state.name().to_owned(),
+                    why: why.clone(),
+                    count: self.work.host_stalls,
+                    budget,
+                });
+                let then = self.goes_on_from(state);
+                self.apply(Event::SafeStop { reason: what, then })?;
+                Ok(None)
+            }
+            Interrupt::SafeStopped { why, .. } => {
                 self.work.safe_stops += 1;
                 self.incident(&self.service_of(Role::Controller), &why);
                 if self.work.safe_stops > MAX_SAFE_STOPS_IN_A_ROW {
@@ -624,6 +658,7 @@ impl Cell {
     /// user, so that none is lost.
     pub(crate) fn shut_down(mut self) -> (Vec<Record>, Reporter) {
         self.machine_to_rest();
+        self.emit_host_timing();
         if !self.flush_journal() {
             let lines: Vec<String> =
                 self.journal_backlog.iter().filter_map(|r| serde_json::to_string(r).ok()).collect();
@@ -637,6 +672,40 @@ impl Cell {
         }
         self.manager.shutdown();
         (self.batch_records, self.reporter)
+    }
+
+    /// What the host did to the loops' deadlines over the run: the simulator's slips, and each
+    /// loop that woke later than a limit of the cell (those it slipped over aside).
+    fn emit_host_timing(&mut self) {
+        use sandcell_ipc::clock::limits;
+        let statuses = self.manager.statuses();
+        let total = statuses.iter().fold(LoopTiming::default(), |sum, s| sum.plus(s.timing));
+        let mut broken = Vec::new();
+        for s in &statuses {
+            let t = s.timing;
+            if t.slips > 0 || t.max_late_ns <= limits::TICK_NS {
+                continue;
+            }
+            let limit = if t.max_late_ns > limits::DRIVE_WATCHDOG_NS {
+                "past the drives' 5 ms watchdog"
+            } else if t.max_late_ns > limits::STATE_STALE_NS {
+                "past the controller's 3 ms limit for a joint state"
+            } else {
+                "past the 1 ms tick"
+            };
+            broken.push(format!(
+                "{} woke up to {:.1} ms late, {limit}; {} of {} ticks late",
+                s.name,
+                t.max_late_ns as f64 * 1e-6,
+                t.deadline_misses,
+                t.ticks
+            ));
+        }
+        self.emit(report::Event::Host {
+            slips: total.slips,
+            slipped_ms: total.slipped_ns as f64 * 1e-6,
+            broken,
+        });
     }
 
     // -----------------------------------------------------------------------------------------

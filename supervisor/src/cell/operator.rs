@@ -14,6 +14,7 @@ use super::{Cell, STATE_PERIOD};
 use crate::config::{Backend, Clock};
 use crate::journal::Record;
 use crate::machine::{Event, in_contact, robot_moves};
+use crate::process::LoopTiming;
 use crate::report;
 
 impl Cell {
@@ -66,6 +67,10 @@ impl Cell {
             ..CellState::default()
         };
         let statuses = self.manager.statuses();
+        let slipped = statuses.iter().fold(LoopTiming::default(), |sum, s| sum.plus(s.timing));
+        state.slips = slipped.slips.min(u64::from(u32::MAX)) as u32;
+        state.slipped_ns = slipped.slipped_ns;
+        state.host_stalls = self.work.host_stalls;
         state.service_count = statuses.len().min(MAX_SERVICES) as u32;
         for (slot, s) in state.services.iter_mut().zip(&statuses) {
             *slot = ServiceHealth {

@@ -103,6 +103,16 @@ pub struct BatchConfig {
     /// robot's backend is `sim`.
     #[serde(default)]
     pub object_file: Option<PathBuf>,
+    /// Safe stops per object whose only cause is the host (a joint command or state late or
+    /// missing: the drives' watchdog, a stale state; see `sandcell probe rt`) that are
+    /// recovered before the cell faults. They do not count towards the safe stops in a row
+    /// on one face.
+    #[serde(default = "default_host_stalls")]
+    pub host_stalls_per_object: u32,
+}
+
+fn default_host_stalls() -> u32 {
+    25
 }
 
 /// When a face passes inspection (CELL.md §6), and how often it is sanded at most.
@@ -245,6 +255,12 @@ impl CellConfig {
         };
         if let Err(e) = Domain::new(&self.domain) {
             return bad("domain", e.to_string());
+        }
+        if self.batch.host_stalls_per_object > 100_000 {
+            return bad(
+                "batch.host-stalls-per-object",
+                format!("{}: give 0 to 100000", self.batch.host_stalls_per_object),
+            );
         }
         if !(1..=10_000).contains(&self.batch.objects) {
             return bad("batch.objects", format!("{}: give 1 to 10000", self.batch.objects));

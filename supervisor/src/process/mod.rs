@@ -28,7 +28,7 @@ mod status;
 mod watch;
 
 pub use budget::{Decision, RestartBudget};
-pub use status::{ProcessEvent, ProcessSpec, ServiceStatus};
+pub use status::{LoopTiming, ProcessEvent, ProcessSpec, ServiceStatus};
 pub use watch::describe;
 
 use status::lock;
@@ -81,6 +81,7 @@ impl ProcessManager {
                     state: None,
                     reason: String::new(),
                     enabled: !s.standby,
+                    timing: LoopTiming::default(),
                 })
                 .collect(),
         ));

@@ -111,6 +111,46 @@ pub struct ServiceStatus {
     pub reason: String,
     /// False while it is meant to be stopped (a standby driver, or disabled by a swap).
     pub enabled: bool,
+    /// What its loop's deadlines met, summed over every instance since the cell started.
+    pub timing: LoopTiming,
+}
+
+/// A service's loop against its deadlines, from its heartbeats.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LoopTiming {
+    /// Loop iterations or control ticks.
+    pub ticks: u64,
+    /// Ticks that missed their deadline.
+    pub deadline_misses: u64,
+    /// The latest a wake-up came against its deadline, ns.
+    pub max_late_ns: u64,
+    /// Slips of cell time over the simulator's own stalls, and the time they left out, ns.
+    pub slips: u64,
+    pub slipped_ns: u64,
+}
+
+impl LoopTiming {
+    /// What one heartbeat says of its instance so far.
+    pub fn of(beat: &sandcell_ipc::msg::Heartbeat) -> Self {
+        Self {
+            ticks: beat.ticks,
+            deadline_misses: beat.deadline_misses,
+            max_late_ns: beat.max_late_ns,
+            slips: beat.slips,
+            slipped_ns: beat.slipped_ns,
+        }
+    }
+
+    /// Both together (an instance that ended and the one after it).
+    pub fn plus(self, other: Self) -> Self {
+        Self {
+            ticks: self.ticks + other.ticks,
+            deadline_misses: self.deadline_misses + other.deadline_misses,
+            max_late_ns: self.max_late_ns.max(other.max_late_ns),
+            slips: self.slips + other.slips,
+            slipped_ns: self.slipped_ns + other.slipped_ns,
+        }
+    }
 }
 
 /// The status table, also when a thread panicked while holding it.

@@ -14,7 +14,7 @@ use sandcell_ipc::runtime::create_node;
 use sandcell_ipc::services::HEARTBEAT;
 
 use super::budget::{Decision, RestartBudget};
-use super::status::{ProcessEvent, ProcessSpec, ServiceStatus, lock};
+use super::status::{LoopTiming, ProcessEvent, ProcessSpec, ServiceStatus, lock};
 
 /// How often the manager looks at its processes.
 const POLL: Duration = Duration::from_millis(10);
@@ -55,6 +55,9 @@ struct Managed {
     /// Pid of the process that heartbeats (the child, or whatever the child started).
     beat_pid: Option<u32>,
     last_beat: Option<(Instant, ServiceState, String)>,
+    /// The loop timing of the instances that ended, and of the running one.
+    timing_before: LoopTiming,
+    timing: LoopTiming,
     restarts: u32,
     generation: u64,
     enabled: bool,
@@ -90,6 +93,8 @@ impl Watch {
                 child: None,
                 beat_pid: None,
                 last_beat: None,
+                timing_before: LoopTiming::default(),
+                timing: LoopTiming::default(),
                 restarts: 0,
                 generation: 0,
             })
@@ -223,6 +228,7 @@ impl Watch {
             if let Some(m) = found {
                 m.beat_pid = Some(beat.pid);
                 m.last_beat = Some((now, state, beat.fault.as_str().to_owned()));
+                m.timing = LoopTiming::of(&beat);
             }
         }
     }
@@ -360,6 +366,8 @@ impl Watch {
         self.managed[i].child = None;
         self.managed[i].beat_pid = None;
         self.managed[i].last_beat = None;
+        let ended = std::mem::take(&mut self.managed[i].timing);
+        self.managed[i].timing_before = self.managed[i].timing_before.plus(ended);
         let (requested_stop, stop_reason) = match &self.managed[i].phase {
             Phase::Stopping { restart, reason, .. } => (!*restart, Some(reason.clone())),
             _ => (false, None),
@@ -496,6 +504,7 @@ impl Watch {
             line.generation = m.generation;
             line.heartbeat_age = m.last_beat.as_ref().map(|(at, _, _)| now.duration_since(*at));
             line.state = m.last_beat.as_ref().map(|(_, s, _)| *s);
+            line.timing = m.timing_before.plus(m.timing);
             line.enabled = m.enabled;
             line.health = match &m.phase {
                 Phase::Starting { .. } => Health::Starting,
