@@ -237,6 +237,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Run { config, realtime, new_batch, paused, json } => {
             let exe = std::env::current_exe()
                 .map_err(|e| anyhow::anyhow!("cannot find the sandcell executable: {e}"))?;
+            // A cell on the wall clock: first 2 s of the host check, and its verdict (a config
+            // that does not load is the supervisor's to report).
+            let realtime_cell = realtime
+                || sandcell_supervisor::CellConfig::load(&config)
+                    .is_ok_and(|c| c.clock == sandcell_supervisor::config::Clock::Realtime);
+            if realtime_cell {
+                println!("{}", sandcell_probe::rt::preflight(json)?);
+            }
             sandcell_supervisor::run(&sandcell_supervisor::RunOptions {
                 config,
                 realtime,

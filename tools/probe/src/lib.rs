@@ -4,12 +4,14 @@
 //! and how fast. These commands send and receive through the cell's real services (in any
 //! domain), check every sequence number and every byte, and time the transport. Each prints one
 //! JSON object per line on stdout, so scripts and the tests read it; logs go to stderr.
+//! `probe rt` measures the host itself against the cell's real-time limits.
 
 mod cloud;
 mod common;
 mod drill;
 mod hold;
 mod latency;
+pub mod rt;
 mod stream;
 
 use clap::Subcommand;
@@ -37,6 +39,9 @@ pub enum ProbeCommand {
     /// Make the simulator's surroundings act: an emergency stop, the door, the air, the
     /// feeder, a converter fault, a jammed gripper, the panel's buttons.
     Drill(drill::DrillArgs),
+    /// Measure the host as the cell uses it (1 kHz wake-ups at real-time priority, alone and
+    /// beside a running simulator and controller) and judge it against the cell's limits.
+    Rt(rt::RtArgs),
 }
 
 /// Runs a probe command.
@@ -50,5 +55,6 @@ pub fn run(command: ProbeCommand) -> anyhow::Result<()> {
         ProbeCommand::LatencySource(args) => latency::source(args),
         ProbeCommand::LatencySink(args) => latency::sink(args),
         ProbeCommand::Drill(args) => drill::drill(args),
+        ProbeCommand::Rt(args) => rt::rt(args),
     }
 }
