@@ -20,6 +20,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use sandcell_ipc::msg::Heartbeat;
 use sandcell_ipc::runtime::create_node;
 use sandcell_ipc::services::HEARTBEAT;
 use sandcell_ipc::testing::TestDomain;
@@ -47,6 +48,11 @@ struct Outcome {
     /// (mean force, RMS error) per sanded contact, N.
     contacts: Vec<(f64, f64)>,
     safe_stops: usize,
+    /// Safe stops the host alone caused (late commands), recovered as host stalls.
+    host_stalls: usize,
+    /// The simulator's slips of cell time over its own stalls, and the time they left out, ms.
+    slips: u64,
+    slipped_ms: f64,
     /// Per 1 kHz service: (ticks, missed ticks, longest tick µs).
     ticks: BTreeMap<String, (u64, u64, f64)>,
     peak_pss_mib: f64,
@@ -124,14 +130,14 @@ fn run(spec: &Run) -> Option<Outcome> {
     let mut supervisor =
         command.stdout(Stdio::null()).stderr(errors).spawn().expect("sandcell run");
     let mut outcome = Outcome::default();
-    // Per (service, pid): ticks, misses, longest tick.
-    let mut beats: BTreeMap<(String, u32), (u64, u64, u64)> = BTreeMap::new();
+    // Per (service, pid): its newest heartbeat and its longest tick.
+    let mut beats: BTreeMap<(String, u32), (Heartbeat, u64)> = BTreeMap::new();
     let mut interrupted = false;
     let status = loop {
         while let Ok(Some(sample)) = heartbeats.receive() {
             let beat = *sample.payload();
             let entry = beats.entry((beat.service.as_str().to_owned(), beat.pid)).or_default();
-            *entry = (beat.ticks, beat.deadline_misses, entry.2.max(beat.max_tick_ns));
+            *entry = (beat, entry.1.max(beat.max_tick_ns));
         }
         let pss: u64 = process_set(supervisor.id()).into_iter().map(pss_kib).sum();
         outcome.peak_pss_mib = outcome.peak_pss_mib.max(pss as f64 / 1024.0);
@@ -149,7 +155,10 @@ fn run(spec: &Run) -> Option<Outcome> {
     drop(load);
     drop(heartbeats);
     drop(node);
-    for ((service, _), (ticks, missed, max_ns)) in beats {
+    for ((service, _), (beat, max_ns)) in beats {
+        let (ticks, missed) = (beat.ticks, beat.deadline_misses);
+        outcome.slips += beat.slips;
+        outcome.slipped_ms += beat.slipped_ns as f64 * 1e-6;
         if ticks == 0 || !matches!(service.as_str(), "sim" | "controller") {
             continue;
         }
@@ -166,6 +175,11 @@ fn run(spec: &Run) -> Option<Outcome> {
             Record::Inspected { .. } => outcome.inspections += 1,
             Record::Sanded { force_mean_n, force_rms_error_n, .. } => {
                 outcome.contacts.push((force_mean_n, force_rms_error_n))
+            }
+            Record::Incident { what, .. }
+                if what.starts_with(sandcell_supervisor::journal::HOST_STALL_PREFIX) =>
+            {
+                outcome.host_stalls += 1
             }
             Record::Incident { what, .. } if what.contains("segment") => outcome.safe_stops += 1,
             Record::BatchEnded { how, .. } => outcome.finished = how == "done",
@@ -235,13 +249,14 @@ fn main() {
     println!("## Whole batches\n");
     println!(
         "| run | objects done | faces passed / inspections | cell s per object | wall s per object \
-         | contact force N (mean) | force RMS error N (mean) | safe stops | controller ticks missed \
+         | contact force N (mean) | force RMS error N (mean) | safe stops | host stalls | slips (ms) \
+         | controller ticks missed \
          | simulator ticks missed | longest tick µs (controller) | peak memory MiB (PSS) | wall s |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for spec in &runs {
         let Some(o) = run(spec) else {
-            println!("| {} | not run: stress-ng missing | | | | | | | | | | | |", spec.label);
+            println!("| {} | not run: stress-ng missing | | | | | | | | | | | | | |", spec.label);
             continue;
         };
         let per_object = |f: fn(&(f64, f64)) -> f64| {
@@ -260,13 +275,16 @@ fn main() {
         };
         let longest = o.ticks.get("controller").map_or("n/a".to_owned(), |t| format!("{:.0}", t.2));
         println!(
-            "| {} | {}{} | {} / {} | {cell} | {wall} | {force} | {rms} | {} | {} | {} | {longest} | {:.0} | {:.0} |",
+            "| {} | {}{} | {} / {} | {cell} | {wall} | {force} | {rms} | {} | {} | {} ({:.0}) | {} | {} | {longest} | {:.0} | {:.0} |",
             spec.label,
             o.objects.len(),
             if o.finished { "" } else { " (not finished)" },
             o.faces_passed,
             o.inspections,
             o.safe_stops,
+            o.host_stalls,
+            o.slips,
+            o.slipped_ms,
             ticks("controller"),
             ticks("sim"),
             o.peak_pss_mib,
@@ -291,8 +309,14 @@ fn main() {
             );
             summary::row(
                 &area,
-                "safe stops (all recovered unless not finished)",
-                &o.safe_stops.to_string(),
+                "safe stops / host stalls (all recovered unless not finished)",
+                &format!("{} / {}", o.safe_stops, o.host_stalls),
+                command,
+            );
+            summary::row(
+                &area,
+                "cell time slipped over the simulator's stalls",
+                &format!("{} times, {:.0} ms", o.slips, o.slipped_ms),
                 command,
             );
         }

@@ -2,8 +2,9 @@
 //! in the journal: a batch of three watch boxes in lockstep, the simulator's second object (the
 //! hex box), and one watch box in real time (1 kHz on the wall clock, the 1 kHz processes at
 //! SCHED_FIFO where the machine grants it). The quick cell's coat wears ten times faster than
-//! the default cell's, so each face is sanded for 5 s. In real time a stray publishes joint
-//! commands for two faces; the simulator obeys only the controller. An object with a face the
+//! the default cell's, so each face is sanded for 5 s. In real time the controller is stopped
+//! for 20 ms in contact and a stray publishes joint commands for two faces; the drives brake,
+//! the face is recovered, and the simulator obeys only the controller. An object with a face the
 //! cell cannot reach (an overhang) is sanded everywhere else, across a stop and a resume, and
 //! reported as `sandcell run --json` events.
 
@@ -151,21 +152,20 @@ fn the_simulators_second_object_the_hex_box_passes_every_face() {
     batch.check(1, sandable_faces("hex_box.toml"));
 }
 
-/// On a host that meets the cell's real-time limits (a late controller trips the drives' 5 ms
-/// watchdog, a late drive the controller's 3 ms staleness limit) this batch passes every face.
-/// On a virtual machine that stalls for several milliseconds now and then (docs/benchmarks.md)
-/// the cell safe-stops and recovers, and may end in a fault after too many safe stops on one
-/// face: then the fault must be exactly that, and everything done before it must hold.
+/// One watch box in real time. On a host that stalls the cell now and then (the virtual
+/// machine of docs/benchmarks.md stalls it for several milliseconds) the simulator slips its
+/// cell time over its own stalls, and a safe stop the host alone caused (a late command or
+/// state) is recovered against its own budget: the batch passes every face. In contact the
+/// controller is stopped for 20 ms: the drives brake within 5 ms of its last command and the
+/// face is recovered.
 #[test]
-fn one_watch_box_in_real_time_passes_every_face_or_faults_only_on_the_hosts_real_time_limits() {
+fn one_watch_box_in_real_time_passes_every_face_through_a_controller_stopped_in_contact() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let domain = TestDomain::new("e2ert");
     let cell =
         CellDir::with("e2ert", |t| t.replace("clock = \"lockstep\"", "clock = \"realtime\""));
     let config = cell.config();
     let mut supervisor = spawn(&domain, "supervisor", &["run", "--config", &config]);
-    // A stray publishing joint commands for two faces: a real-time drive takes commands as they
-    // come, so only its check of the publisher keeps it to the controller's.
     wait_for("a face done", Duration::from_secs(600), || {
         !faces_done(&cell.journal()).is_empty() || supervisor.exited()
     });
@@ -173,6 +173,9 @@ fn one_watch_box_in_real_time_passes_every_face_or_faults_only_on_the_hosts_real
     let controller = state
         .ok()
         .and_then(|s| s.services().iter().find(|s| s.name.as_str() == "controller").map(|s| s.pid));
+    let braked_after = controller.map(|pid| stop_in_contact(&domain, pid, &mut supervisor));
+    // A stray publishing joint commands for two faces: a real-time drive takes commands as they
+    // come, so only its check of the publisher keeps it to the controller's.
     let stray = common::stray::Stray::start(&domain);
     let done = faces_done(&cell.journal()).len();
     wait_for("two more faces done", Duration::from_secs(600), || {
@@ -185,24 +188,18 @@ fn one_watch_box_in_real_time_passes_every_face_or_faults_only_on_the_hosts_real
     let (publishers, reports) =
         common::stray::sim_publishers(&cell.0.join("state/logs/sim.log"), me);
     println!("the stray sent {sent} joint commands; the simulator counted {publishers:?}");
-    // A batch that faulted on this host's real-time limits before the stray began (checked
-    // below) has no stray to judge; the simulator logs its publishers as warnings only when a
-    // stray was among them.
-    if sent > 0 {
-        assert_eq!(reports, 1, "the stray reported once in the simulator's log");
-        let stray = publishers.iter().find(|p| p.0 == me).expect("the stray counted");
-        assert!(!stray.1 && stray.2 > 0 && stray.2 <= sent, "{publishers:?}");
-        // The controller's publisher, and a restarted controller's: never the stray's.
-        let obeyed: Vec<u32> = publishers.iter().filter(|p| p.1).map(|p| p.0).collect();
-        assert!(
-            !obeyed.contains(&me) && controller.is_some_and(|c| obeyed.contains(&c)),
-            "the controller ({controller:?}) obeyed, the stray ({me}) not: {publishers:?}"
-        );
-    } else {
-        assert!(!status.success(), "a batch that ran to its end met the stray");
-    }
+    assert!(sent > 0, "the stray sent nothing");
+    assert_eq!(reports, 1, "the stray reported once in the simulator's log");
+    let stray = publishers.iter().find(|p| p.0 == me).expect("the stray counted");
+    assert!(!stray.1 && stray.2 > 0 && stray.2 <= sent, "{publishers:?}");
+    // The controller's publisher, and a restarted controller's: never the stray's.
+    let obeyed: Vec<u32> = publishers.iter().filter(|p| p.1).map(|p| p.0).collect();
+    assert!(
+        !obeyed.contains(&me) && controller.is_some_and(|c| obeyed.contains(&c)),
+        "the controller ({controller:?}) obeyed, the stray ({me}) not: {publishers:?}"
+    );
     assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
-    let stops: Vec<&str> = batch
+    let incidents: Vec<&str> = batch
         .records
         .iter()
         .filter_map(|r| match r {
@@ -210,35 +207,74 @@ fn one_watch_box_in_real_time_passes_every_face_or_faults_only_on_the_hosts_real
             _ => None,
         })
         .collect();
-    println!("safe stops on the way: {}", stops.len());
-    for stop in &stops {
-        assert!(
-            stop.contains("drives braked") || stop.contains("stale joint state"),
-            "a safe stop for another cause: {stop}"
-        );
-    }
-    if status.success() {
-        batch.check(1, sandable_faces("watch_box.toml"));
-        return;
-    }
-    let Some(Record::BatchEnded { how, reason }) = batch.records.last() else {
-        panic!("the batch neither finished nor recorded its end: {:?}", batch.records.last());
-    };
-    assert_eq!(how, "fault", "{reason}");
-    assert!(
-        reason.contains("safe stops on one face")
-            && (reason.contains("drives braked") || reason.contains("stale joint state")),
-        "a fault for another cause: {reason}"
-    );
-    let done: Vec<(u32, bool)> = common::cell::faces_done(&batch.records);
-    let unique: BTreeSet<u32> = done.iter().map(|(f, _)| *f).collect();
-    assert_eq!(unique.len(), done.len(), "a face done twice: {done:?}");
-    assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
+    let host = sandcell_supervisor::journal::HOST_STALL_PREFIX;
+    let stalls = incidents.iter().filter(|what| what.starts_with(host)).count();
     println!(
-        "this host misses the cell's real-time limits: {} of 13 faces passed before the fault \
-         ({reason})",
-        done.len()
+        "safe stops on the way: {} ({stalls} host stalls); the drives braked {:?} ms after the \
+         stopped controller's last command",
+        incidents.len(),
+        braked_after
     );
+    let braked_after = braked_after.expect("the controller's pid in the cell state");
+    assert!(braked_after <= 5 + 1, "braked {braked_after} ms after the last command's state");
+    assert!(
+        incidents.iter().any(|what| what.starts_with(host) && what.contains("drive watchdog")),
+        "the stopped controller's stop is journalled as a host stall: {incidents:?}"
+    );
+    for what in &incidents {
+        assert!(what.starts_with(host), "a safe stop for another cause than the host: {what}");
+    }
+    assert!(status.success(), "the batch did not finish: {:?}", batch.records.last());
+    batch.check(1, sandable_faces("watch_box.toml"));
+}
+
+/// Once the robot presses on a face, stops the controller (`pid`) for 20 ms; how many ticks
+/// (ms of cell time) after the joint state its last command answered the drives braked.
+fn stop_in_contact(domain: &TestDomain, pid: u32, supervisor: &mut common::Proc) -> u64 {
+    use sandcell_ipc::msg::{ControlPhase, drive_flags};
+    use sandcell_ipc::services::{CONTROLLER_STATUS, JOINT_COMMAND, JOINT_STATE};
+    let node = sandcell_ipc::runtime::create_node("test-stopper", domain.domain()).unwrap();
+    let status = CONTROLLER_STATUS.receiver(&node, 64).unwrap();
+    let states = JOINT_STATE.receiver(&node, 4096).unwrap();
+    let commands = JOINT_COMMAND.receiver(&node, 4096).unwrap();
+    wait_for("the robot pressing on a face", Duration::from_secs(600), || {
+        let mut pressing = false;
+        while let Some(s) = status.receive().unwrap() {
+            pressing = s.payload().phase == ControlPhase::Contact.code()
+                && s.payload().contact_force_n < -20.0;
+        }
+        pressing || supervisor.exited()
+    });
+    while states.receive().unwrap().is_some() {}
+    let mut last_answered = None;
+    while let Some(c) = commands.receive().unwrap() {
+        last_answered = Some(c.payload().tick);
+    }
+    // SAFETY: plain syscalls on a process of the test's cell.
+    assert_eq!(unsafe { libc::kill(pid as libc::pid_t, libc::SIGSTOP) }, 0);
+    std::thread::sleep(Duration::from_millis(20));
+    // SAFETY: as above.
+    assert_eq!(unsafe { libc::kill(pid as libc::pid_t, libc::SIGCONT) }, 0);
+    let mut braked = None;
+    let deadline = std::time::Instant::now() + Duration::from_secs(1);
+    while braked.is_none() && std::time::Instant::now() < deadline {
+        while let Some(s) = states.receive().unwrap() {
+            let state = *s.payload();
+            if braked.is_none() && state.drive_flags & drive_flags::WATCHDOG_TRIPPED != 0 {
+                braked = Some(state.tick);
+                // Every command published before the drives braked is in the queue by now.
+                while let Some(c) = commands.receive().unwrap() {
+                    if c.payload().stamp.publish_mono_ns <= state.stamp.publish_mono_ns {
+                        last_answered = Some(c.payload().tick);
+                    }
+                }
+            }
+        }
+        states.wait(Duration::from_millis(5)).unwrap();
+    }
+    let braked = braked.expect("the drives braked while the controller was stopped");
+    let answered = last_answered.expect("a command of the controller before it stopped");
+    braked - answered
 }
 
 /// The JSON events of a `sandcell run --json`, each checked to be one object with an `event`.
