@@ -679,19 +679,23 @@ impl Cell {
     fn emit_host_timing(&mut self) {
         use sandcell_ipc::clock::limits;
         let statuses = self.manager.statuses();
-        let total = statuses.iter().fold(LoopTiming::default(), |sum, s| sum.plus(s.timing));
+        let total = LoopTiming::total(&statuses);
         let mut broken = Vec::new();
         for s in &statuses {
             let t = s.timing;
             if t.slips > 0 || t.max_late_ns <= limits::TICK_NS {
                 continue;
             }
+            let ms = |ns: u64| ns / 1_000_000;
             let limit = if t.max_late_ns > limits::DRIVE_WATCHDOG_NS {
-                "past the drives' 5 ms watchdog"
+                format!("past the drives' {} ms watchdog", ms(limits::DRIVE_WATCHDOG_NS))
             } else if t.max_late_ns > limits::STATE_STALE_NS {
-                "past the controller's 3 ms limit for a joint state"
+                format!(
+                    "past the controller's {} ms limit for a joint state",
+                    ms(limits::STATE_STALE_NS)
+                )
             } else {
-                "past the 1 ms tick"
+                format!("past the {} ms tick", ms(limits::TICK_NS))
             };
             broken.push(format!(
                 "{} woke up to {:.1} ms late, {limit}; {} of {} ticks late",

@@ -67,7 +67,7 @@ impl Cell {
             ..CellState::default()
         };
         let statuses = self.manager.statuses();
-        let slipped = statuses.iter().fold(LoopTiming::default(), |sum, s| sum.plus(s.timing));
+        let slipped = LoopTiming::total(&statuses);
         state.slips = slipped.slips.min(u64::from(u32::MAX)) as u32;
         state.slipped_ns = slipped.slipped_ns;
         state.host_stalls = self.work.host_stalls;

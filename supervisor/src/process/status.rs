@@ -141,6 +141,11 @@ impl LoopTiming {
         }
     }
 
+    /// Every service's together.
+    pub fn total(statuses: &[ServiceStatus]) -> Self {
+        statuses.iter().fold(Self::default(), |sum, s| sum.plus(s.timing))
+    }
+
     /// Both together (an instance that ended and the one after it).
     pub fn plus(self, other: Self) -> Self {
         Self {
