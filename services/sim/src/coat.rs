@@ -33,6 +33,10 @@ pub struct FaceCoat {
     pub index: Vec<usize>,
     /// The cells inside the polygon.
     pub cells: Vec<Cell>,
+    /// The corners of the rectangle (in u, v) around the cells' centres, on the substrate
+    /// plane, object frame: every centre is a convex combination of them, so no cell reaches
+    /// farther in any direction than they do.
+    pub corners: [Point3<f64>; 4],
 }
 
 impl FaceCoat {
@@ -68,6 +72,17 @@ impl FaceCoat {
                 }
             }
         }
+        let (mut lo, mut hi) = ((f64::MAX, f64::MAX), (f64::MIN, f64::MIN));
+        for cell in &cells {
+            let (cu, cv) = project(&cell.centre);
+            (lo, hi) = ((lo.0.min(cu), lo.1.min(cv)), (hi.0.max(cu), hi.1.max(cv)));
+        }
+        let corner = |cu: f64, cv: f64| Point3::from(u * cu + v * cv + n * face.offset);
+        let corners = if cells.is_empty() {
+            [Point3::from(n * face.offset); 4]
+        } else {
+            [corner(lo.0, lo.1), corner(hi.0, lo.1), corner(hi.0, hi.1), corner(lo.0, hi.1)]
+        };
         // Scale the cell areas so they add up to the face's exact area.
         let total: f64 = cells.iter().map(|c| c.area_m2).sum();
         if total > 0.0 {
@@ -83,6 +98,7 @@ impl FaceCoat {
             size: (nu, nv),
             index,
             cells,
+            corners,
         }
     }
 

@@ -17,7 +17,7 @@ use sandcell_ipc::msg::{
 
 use crate::coat::Coat;
 use crate::config::SimConfig;
-use crate::contact::{Contact, Motion, contact, wear};
+use crate::contact::{Contact, Motion, Scratch, contact, wear};
 use crate::devices::{Devices, RobotAt};
 use crate::dynamics::{State, rk4_step};
 use crate::object::Object;
@@ -89,6 +89,9 @@ pub struct World {
     last_command_tick: u64,
     saturated: bool,
     contact: Contact,
+    /// The contact of the sub-step being integrated, and the buffer of both.
+    substep_contact: Contact,
+    scratch: Scratch,
     rng: ChaCha8Rng,
     bias: [f64; 6],
     biased: bool,
@@ -133,6 +136,8 @@ impl World {
             last_command_tick: 0,
             saturated: false,
             contact: Contact::default(),
+            substep_contact: Contact::default(),
+            scratch: Scratch::default(),
             rng,
             bias: [0.0; 6],
             biased: false,
@@ -173,7 +178,7 @@ impl World {
         if let Drive::Braked { target, .. } = &mut self.drive {
             *target = state.q;
         }
-        self.contact = self.compute_contact(&self.state);
+        self.update_contact(false);
     }
 
     /// The current tick.
@@ -378,7 +383,8 @@ impl World {
         for _ in 0..substeps {
             // The contact force is held over each sub-step (0.25 ms by default); the back
             // plate's dynamics (k_e on tens of kg) are a hundred times slower.
-            let contact_force = self.compute_contact(&self.state).joint_force;
+            self.update_contact(true);
+            let contact_force = self.substep_contact.joint_force;
             self.state = rk4_step(&params, &self.state, dt, |s| {
                 let wanted = match drive {
                     Drive::Enabled => command,
@@ -395,7 +401,7 @@ impl World {
         }
         self.applied = applied;
         self.saturated = saturated;
-        self.contact = self.compute_contact(&self.state);
+        self.update_contact(false);
         wear(&mut self.coat, &self.contact.patch, self.config.wear.preston_per_pa, 1e-3);
         let taken = self.devices.parts_taken();
         self.devices.step(&self.robot_at(), 1.0);
@@ -411,18 +417,23 @@ impl World {
         self.tick += 1;
     }
 
-    fn compute_contact(&self, state: &State) -> Contact {
+    /// The contact of the robot's state now, into the tick's contact or (`substep`) the
+    /// sub-step's.
+    fn update_contact(&mut self, substep: bool) {
+        let belt = self.belt_now();
+        let out = if substep { &mut self.substep_contact } else { &mut self.contact };
         if !self.devices.holding() {
-            return Contact::default();
+            *out = Contact::default();
+            return;
         }
-        let q: [f64; 4] = state.q.into();
-        let motion = Motion {
-            pose: world_from_object(&self.config.geometry, &q),
-            head: head_origin(&self.config.geometry, &q),
-            qd: state.qd,
-            theta1: q[2],
-        };
-        contact(&self.belt_now(), &self.object, &self.coat, &motion)
+        let q: [f64; 4] = self.state.q.into();
+        let motion = Motion::new(
+            world_from_object(&self.config.geometry, &q),
+            head_origin(&self.config.geometry, &q),
+            self.state.qd,
+            q[2],
+        );
+        contact(&belt, &self.object, &self.coat, &motion, &mut self.scratch, out);
     }
 
     /// The joint state to publish for the current tick.
