@@ -91,7 +91,7 @@ fn lockstep_speedup(ticks: u64) -> (f64, f64) {
         command.spawn().expect("spawn")
     };
     let ticks_arg = ticks.to_string();
-    let mut hold = spawn(&["probe", "hold", "--ticks", &ticks_arg]);
+    let mut hold = spawn(&["probe", "hold", "--lockstep", "--ticks", &ticks_arg]);
     std::thread::sleep(Duration::from_millis(300));
     let started = Instant::now();
     let status = spawn(&["service", "sim", "--clock", "lockstep", "--max-ticks", &ticks_arg])

@@ -16,7 +16,7 @@ use sandcell_ipc::testing::TestDomain;
 fn lockstep_run(seed: u64, ticks: u64) -> serde_json::Value {
     let domain = TestDomain::new("lock");
     let ticks_arg = ticks.to_string();
-    let mut hold = spawn(&domain, "hold", &["probe", "hold", "--ticks", &ticks_arg]);
+    let mut hold = spawn(&domain, "hold", &["probe", "hold", "--lockstep", "--ticks", &ticks_arg]);
     hold.wait_ready();
     let seed_arg = seed.to_string();
     let mut sim = spawn(

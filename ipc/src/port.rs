@@ -206,6 +206,44 @@ fn wait_on(
     }
 }
 
+/// A bounded spin before a blocking wait: the hand-off between lockstep partners.
+///
+/// In lockstep the simulator and the controller take turns, one waiting while the other works
+/// for microseconds. A blocked wait costs both sides a trip through the kernel and the
+/// scheduler (the notification must wake a sleeping process, on a virtual machine an idle
+/// virtual CPU as well); a waiter that looks at its port for a while first sees the sample
+/// as it is published. Each look yields the CPU, so a partner that shares the CPU runs
+/// meanwhile and is never starved; after `limit` the wait blocks as usual, so a partner that
+/// takes longer costs one bounded spin. Spinning is off where it cannot help: on one CPU, and
+/// on the realtime clock, whose 1 kHz processes share a pinned CPU at SCHED_FIFO, where a spin
+/// would hold off the very process it waits for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Spin {
+    limit: Duration,
+}
+
+impl Spin {
+    /// No spin: every wait blocks at once.
+    pub const NONE: Spin = Spin { limit: Duration::ZERO };
+
+    /// How long a lockstep partner polls before it blocks: longer than the controller's tick
+    /// and the simulator's tick in contact, with their publication (about 25 µs here,
+    /// docs/benchmarks.md), short beside a millisecond.
+    pub const LOCKSTEP_LIMIT: Duration = Duration::from_micros(200);
+
+    /// The lockstep hand-off: [`Spin::LOCKSTEP_LIMIT`], if this process may run on two CPUs
+    /// or more; no spin otherwise.
+    pub fn lockstep() -> Spin {
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if cpus >= 2 { Spin { limit: Self::LOCKSTEP_LIMIT } } else { Spin::NONE }
+    }
+
+    /// How long a wait polls before it blocks.
+    pub fn limit(&self) -> Duration {
+        self.limit
+    }
+}
+
 fn stamp<T: Stamped>(value: &mut T, seq: u64) {
     let stamp = value.stamp_mut();
     stamp.seq = seq;
@@ -379,6 +417,39 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Receiver<T> {
     /// Read with [`Receiver::receive`] afterwards (and before waiting again).
     pub fn wait(&self, timeout: Duration) -> Result<bool, ReceiveError> {
         wait_on(&self.listener, self.service, timeout)
+    }
+
+    /// As [`Receiver::wait`], after looking for an unread sample for up to `spin`'s limit
+    /// first (yielding the CPU at every look); true if a sample is there or a sender woke the
+    /// wait.
+    pub fn wait_spinning(&self, spin: Spin, timeout: Duration) -> Result<bool, ReceiveError> {
+        let mut left = timeout;
+        if !spin.limit.is_zero() {
+            let started = std::time::Instant::now();
+            loop {
+                let ready = self.subscriber.has_samples().map_err(|e| ReceiveError {
+                    service: self.service,
+                    detail: format!("{e:?}"),
+                })?;
+                if ready {
+                    // The sample's notification is taken with it, or the next wait would end
+                    // at once for a sample already read. One that is still on its way ends
+                    // that wait early, which costs the caller one more look.
+                    self.listener.try_wait(|_| {}).map_err(|e| ReceiveError {
+                        service: self.service,
+                        detail: format!("{e:?}"),
+                    })?;
+                    return Ok(true);
+                }
+                let spun = started.elapsed();
+                if spun >= spin.limit.min(timeout) {
+                    left = timeout.saturating_sub(spun);
+                    break;
+                }
+                std::thread::yield_now();
+            }
+        }
+        wait_on(&self.listener, self.service, left)
     }
 
     /// The event listener, to attach to a `WaitSet`.

@@ -16,7 +16,7 @@ use sandcell_ipc::msg::{
     JointCommand, ObjectModel, ReplyCode, ReplyStatus, SegmentKind, SegmentOutcome, ServiceState,
     TrajectoryHeader, drive_flags, sensor_flags,
 };
-use sandcell_ipc::port::Request;
+use sandcell_ipc::port::{Request, Spin};
 use sandcell_ipc::runtime::{ClockMode, RealtimeConfig, Runtime, RuntimeOptions, mono_now_ns};
 use sandcell_ipc::services::{
     CONTROLLER_COMMAND, CONTROLLER_STATUS, JOINT_COMMAND, JOINT_STATE, OBJECT_MODEL, TRAJECTORY,
@@ -186,9 +186,15 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
     // the joint states' silence is then judged from the moment it runs again (the drive
     // stalled with it, on a host that stalls them both, gets its full limit to be heard).
     let mut resumed_ns = 0u64;
+    // In lockstep the simulator answers each command within microseconds: look for its state
+    // before blocking. Never on the realtime clock, where the simulator may share this CPU.
+    let spin = match args.clock {
+        ClockMode::Lockstep => Spin::lockstep(),
+        ClockMode::Realtime => Spin::NONE,
+    };
     let mut round_ended = mono_now_ns();
     while !rt.shutdown_requested() {
-        states.wait(STATE_WAIT)?;
+        states.wait_spinning(spin, STATE_WAIT)?;
         let woke = mono_now_ns();
         if woke.saturating_sub(round_ended) > STATE_WAIT.as_nanos() as u64 + ROUND_SLACK_NS {
             resumed_ns = woke;

@@ -16,7 +16,7 @@ use sandcell_ipc::msg::{
     IoRequest, IoState, JointCommand, ReplyCode, ReplyStatus, ScannerReply, ServiceState,
     SimRequest, Stamped, Wire, served_devices,
 };
-use sandcell_ipc::port::{Sender as Publisher, Server, SliceSender};
+use sandcell_ipc::port::{Sender as Publisher, Server, SliceSender, Spin};
 use sandcell_ipc::runtime::{
     ClockMode, CommandGate, Runtime, RuntimeOptions, Ticker, create_node, mono_now_ns,
 };
@@ -389,6 +389,9 @@ fn tick_loop(
         ms => Some(Duration::from_millis(ms)),
     };
     let mut ticker = Ticker::new(1_000_000);
+    // The controller answers a state within microseconds: look for its command before
+    // blocking (lockstep only; `wait_for_command` is lockstep's).
+    let spin = Spin::lockstep();
     let mut gate = CommandGate::new("joint commands");
     let mut reported: Option<String> = None;
     rt.heartbeat.set_state(ServiceState::Ready);
@@ -421,6 +424,7 @@ fn tick_loop(
                     served,
                     snapshots,
                     lockstep_wait,
+                    spin,
                 )?;
                 if let Some(command) = answer {
                     world.apply_command(&command);
@@ -709,6 +713,7 @@ fn wait_for_command(
     served: &mut Served,
     snapshots: &Receiver<SnapshotRequest>,
     limit: Option<Duration>,
+    spin: Spin,
 ) -> anyhow::Result<Option<JointCommand>> {
     let deadline = limit.map(|limit| std::time::Instant::now() + limit);
     loop {
@@ -739,7 +744,7 @@ fn wait_for_command(
         }
         let left =
             deadline.map_or(Duration::from_millis(5), |d| (d - now).min(Duration::from_millis(5)));
-        streams.commands.wait(left)?;
+        streams.commands.wait_spinning(spin, left)?;
     }
 }
 

@@ -8,6 +8,7 @@ use clap::Args;
 use sandcell_ipc::msg::{
     CommandMode, DeviceOp, DeviceRequest, JointCommand, JointState, WrenchSample,
 };
+use sandcell_ipc::port::Spin;
 use sandcell_ipc::services::{JOINT_COMMAND, JOINT_STATE, ROBOT_COMMAND, WRENCH};
 use serde_json::json;
 
@@ -28,6 +29,10 @@ pub struct HoldArgs {
     /// Give up after this long without a joint state, ms.
     #[arg(long, default_value_t = 10_000)]
     idle_timeout_ms: u64,
+    /// The simulator runs in lockstep: look for each state for a while before blocking, as the
+    /// controller does there (`ipc::port::Spin`).
+    #[arg(long)]
+    lockstep: bool,
 }
 
 /// FNV-1a over the bytes of a value's fields that do not depend on the wall clock.
@@ -74,6 +79,7 @@ pub(crate) fn hold(args: HoldArgs) -> anyhow::Result<()> {
     emit(&json!({ "ready": true }))?;
 
     let idle = Duration::from_millis(args.idle_timeout_ms);
+    let spin = if args.lockstep { Spin::lockstep() } else { Spin::NONE };
     // One fingerprint per stream: how the two streams interleave on arrival depends on timing.
     let mut state_print = Fingerprint(0xcbf2_9ce4_8422_2325);
     let mut wrench_print = Fingerprint(0xcbf2_9ce4_8422_2325);
@@ -132,7 +138,7 @@ pub(crate) fn hold(args: HoldArgs) -> anyhow::Result<()> {
         }
         rt.heartbeat.record_tick(0, 0);
         rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
-        states.wait(Duration::from_millis(20))?;
+        states.wait_spinning(spin, Duration::from_millis(20))?;
     }
     // The sim publishes each tick's wrench just after its joint state: take the wrenches of the
     // ticks answered, which may still be on their way, so the fingerprint covers the same ticks.
