@@ -423,33 +423,36 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Receiver<T> {
     /// first (yielding the CPU at every look); true if a sample is there or a sender woke the
     /// wait.
     pub fn wait_spinning(&self, spin: Spin, timeout: Duration) -> Result<bool, ReceiveError> {
-        let mut left = timeout;
-        if !spin.limit.is_zero() {
-            let started = std::time::Instant::now();
-            loop {
-                let ready = self.subscriber.has_samples().map_err(|e| ReceiveError {
-                    service: self.service,
-                    detail: format!("{e:?}"),
-                })?;
-                if ready {
-                    // The sample's notification is taken with it, or the next wait would end
-                    // at once for a sample already read. One that is still on its way ends
-                    // that wait early, which costs the caller one more look.
-                    self.listener.try_wait(|_| {}).map_err(|e| ReceiveError {
-                        service: self.service,
-                        detail: format!("{e:?}"),
-                    })?;
-                    return Ok(true);
-                }
-                let spun = started.elapsed();
-                if spun >= spin.limit.min(timeout) {
-                    left = timeout.saturating_sub(spun);
-                    break;
-                }
-                std::thread::yield_now();
+        if spin.limit.is_zero() {
+            return wait_on(&self.listener, self.service, timeout);
+        }
+        let has_samples = || {
+            self.subscriber
+                .has_samples()
+                .map_err(|e| ReceiveError { service: self.service, detail: format!("{e:?}") })
+        };
+        let started = std::time::Instant::now();
+        loop {
+            if has_samples()? {
+                // The sample's notification is left pending: while it is, iceoryx2's notifier
+                // sets its event bit without a syscall, so a partner that never has to block
+                // is never woken through the kernel.
+                return Ok(true);
+            }
+            if started.elapsed() >= spin.limit.min(timeout) {
+                break;
+            }
+            std::thread::yield_now();
+        }
+        // Block. A notification left pending by an earlier look ends a wait at once, for a
+        // sample already read: wait again for the next one.
+        loop {
+            let left = timeout.saturating_sub(started.elapsed());
+            let woke = wait_on(&self.listener, self.service, left)?;
+            if !woke || has_samples()? || left.is_zero() {
+                return Ok(woke);
             }
         }
-        wait_on(&self.listener, self.service, left)
     }
 
     /// The event listener, to attach to a `WaitSet`.
