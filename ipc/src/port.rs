@@ -213,34 +213,56 @@ fn wait_on(
 /// scheduler (the notification must wake a sleeping process, on a virtual machine an idle
 /// virtual CPU as well); a waiter that looks at its port for a while first sees the sample
 /// as it is published. Each look yields the CPU, so a partner that shares the CPU runs
-/// meanwhile and is never starved; after `limit` the wait blocks as usual, so a partner that
-/// takes longer costs one bounded spin. Spinning is off where it cannot help: on one CPU, and
-/// on the realtime clock, whose 1 kHz processes share a pinned CPU at SCHED_FIFO, where a spin
-/// would hold off the very process it waits for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// meanwhile and is never starved, and after [`Spin::LOCKSTEP_LIMIT`] the wait blocks as
+/// usual. A yield that takes longer than the partner's turn means other work shares the
+/// CPU: then the spin costs more than it saves (every yield hands that work a time slice), so
+/// the wait blocks at once and the next [`Spin::BACKOFF_WAITS`] waits block without spinning. Spinning is off where it
+/// cannot help: on one CPU, and on the realtime clock, whose 1 kHz processes share a pinned
+/// CPU at SCHED_FIFO, where a spin would hold off the very process it waits for.
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Spin {
     limit: Duration,
+    /// Waits left to block without spinning, after the CPU was found shared.
+    backoff: u32,
+    /// Times the CPU was found shared.
+    contended: u64,
 }
 
 impl Spin {
-    /// No spin: every wait blocks at once.
-    pub const NONE: Spin = Spin { limit: Duration::ZERO };
-
-    /// How long a lockstep partner polls before it blocks: longer than the controller's tick
-    /// and the simulator's tick in contact, with their publication (about 25 µs here,
+    /// How long a lockstep partner looks before it blocks: longer than the controller's tick
+    /// and the simulator's tick in contact with their publication (about 25 µs here,
     /// docs/benchmarks.md), short beside a millisecond.
     pub const LOCKSTEP_LIMIT: Duration = Duration::from_micros(200);
+
+    /// A yield that returns later than this handed the CPU to other work: longer than the
+    /// partner's own turn (a tick in contact and its publication), shorter than the time
+    /// slice the scheduler gives other work (0.75 ms and more).
+    pub const CONTENDED_YIELD: Duration = Duration::from_micros(150);
+
+    /// Waits that block without spinning after the CPU was found shared (about two seconds of
+    /// cell time), before the spin is tried again.
+    pub const BACKOFF_WAITS: u32 = 2000;
+
+    /// No spin: every wait blocks at once.
+    pub fn none() -> Spin {
+        Spin { limit: Duration::ZERO, backoff: 0, contended: 0 }
+    }
 
     /// The lockstep hand-off: [`Spin::LOCKSTEP_LIMIT`], if this process may run on two CPUs
     /// or more; no spin otherwise.
     pub fn lockstep() -> Spin {
         let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-        if cpus >= 2 { Spin { limit: Self::LOCKSTEP_LIMIT } } else { Spin::NONE }
+        if cpus >= 2 { Spin { limit: Self::LOCKSTEP_LIMIT, ..Spin::none() } } else { Spin::none() }
     }
 
-    /// How long a wait polls before it blocks.
+    /// How long a wait looks before it blocks (zero: it blocks at once).
     pub fn limit(&self) -> Duration {
         self.limit
+    }
+
+    /// How many times a spin found the CPU shared with other work and backed off.
+    pub fn contended(&self) -> u64 {
+        self.contended
     }
 }
 
@@ -419,10 +441,9 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Receiver<T> {
         wait_on(&self.listener, self.service, timeout)
     }
 
-    /// As [`Receiver::wait`], after looking for an unread sample for up to `spin`'s limit
-    /// first (yielding the CPU at every look); true if a sample is there or a sender woke the
-    /// wait.
-    pub fn wait_spinning(&self, spin: Spin, timeout: Duration) -> Result<bool, ReceiveError> {
+    /// As [`Receiver::wait`], after looking for an unread sample for a while first, as `spin`
+    /// says ([`Spin`]); true if a sample is there or a sender woke the wait.
+    pub fn wait_spinning(&self, spin: &mut Spin, timeout: Duration) -> Result<bool, ReceiveError> {
         if spin.limit.is_zero() {
             return wait_on(&self.listener, self.service, timeout);
         }
@@ -432,6 +453,12 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Receiver<T> {
                 .map_err(|e| ReceiveError { service: self.service, detail: format!("{e:?}") })
         };
         let started = std::time::Instant::now();
+        let limit = if spin.backoff > 0 {
+            spin.backoff -= 1;
+            Duration::ZERO
+        } else {
+            spin.limit.min(timeout)
+        };
         loop {
             if has_samples()? {
                 // The sample's notification is left pending: while it is, iceoryx2's notifier
@@ -439,10 +466,19 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Receiver<T> {
                 // is never woken through the kernel.
                 return Ok(true);
             }
-            if started.elapsed() >= spin.limit.min(timeout) {
+            if started.elapsed() >= limit {
                 break;
             }
+            let before = std::time::Instant::now();
             std::thread::yield_now();
+            if before.elapsed() > Spin::CONTENDED_YIELD {
+                spin.backoff = Spin::BACKOFF_WAITS;
+                spin.contended += 1;
+                if has_samples()? {
+                    return Ok(true);
+                }
+                break;
+            }
         }
         // Block. A notification left pending by an earlier look ends a wait at once, for a
         // sample already read: wait again for the next one.

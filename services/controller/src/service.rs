@@ -188,13 +188,13 @@ pub fn run(args: ControllerArgs) -> anyhow::Result<()> {
     let mut resumed_ns = 0u64;
     // In lockstep the simulator answers each command within microseconds: look for its state
     // before blocking. Never on the realtime clock, where the simulator may share this CPU.
-    let spin = match args.clock {
+    let mut spin = match args.clock {
         ClockMode::Lockstep => Spin::lockstep(),
-        ClockMode::Realtime => Spin::NONE,
+        ClockMode::Realtime => Spin::none(),
     };
     let mut round_ended = mono_now_ns();
     while !rt.shutdown_requested() {
-        states.wait_spinning(spin, STATE_WAIT)?;
+        states.wait_spinning(&mut spin, STATE_WAIT)?;
         let woke = mono_now_ns();
         if woke.saturating_sub(round_ended) > STATE_WAIT.as_nanos() as u64 + ROUND_SLACK_NS {
             resumed_ns = woke;

@@ -391,7 +391,7 @@ fn tick_loop(
     let mut ticker = Ticker::new(1_000_000);
     // The controller answers a state within microseconds: look for its command before
     // blocking (lockstep only; `wait_for_command` is lockstep's).
-    let spin = Spin::lockstep();
+    let mut spin = Spin::lockstep();
     let mut gate = CommandGate::new("joint commands");
     let mut reported: Option<String> = None;
     rt.heartbeat.set_state(ServiceState::Ready);
@@ -424,7 +424,7 @@ fn tick_loop(
                     served,
                     snapshots,
                     lockstep_wait,
-                    spin,
+                    &mut spin,
                 )?;
                 if let Some(command) = answer {
                     world.apply_command(&command);
@@ -486,6 +486,12 @@ fn tick_loop(
         rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
     }
     gate.log_counts();
+    if spin.contended() > 0 {
+        tracing::info!(
+            times = spin.contended(),
+            "lockstep hand-off: other work shared the CPU, the spin backed off"
+        );
+    }
     Ok(())
 }
 
@@ -713,7 +719,7 @@ fn wait_for_command(
     served: &mut Served,
     snapshots: &Receiver<SnapshotRequest>,
     limit: Option<Duration>,
-    spin: Spin,
+    spin: &mut Spin,
 ) -> anyhow::Result<Option<JointCommand>> {
     let deadline = limit.map(|limit| std::time::Instant::now() + limit);
     loop {

@@ -79,7 +79,7 @@ pub(crate) fn hold(args: HoldArgs) -> anyhow::Result<()> {
     emit(&json!({ "ready": true }))?;
 
     let idle = Duration::from_millis(args.idle_timeout_ms);
-    let spin = if args.lockstep { Spin::lockstep() } else { Spin::NONE };
+    let mut spin = if args.lockstep { Spin::lockstep() } else { Spin::none() };
     // One fingerprint per stream: how the two streams interleave on arrival depends on timing.
     let mut state_print = Fingerprint(0xcbf2_9ce4_8422_2325);
     let mut wrench_print = Fingerprint(0xcbf2_9ce4_8422_2325);
@@ -138,7 +138,7 @@ pub(crate) fn hold(args: HoldArgs) -> anyhow::Result<()> {
         }
         rt.heartbeat.record_tick(0, 0);
         rt.heartbeat.beat_if_due(rt.clock.now_ns())?;
-        states.wait_spinning(spin, Duration::from_millis(20))?;
+        states.wait_spinning(&mut spin, Duration::from_millis(20))?;
     }
     // The sim publishes each tick's wrench just after its joint state: take the wrenches of the
     // ticks answered, which may still be on their way, so the fingerprint covers the same ticks.
