@@ -675,15 +675,17 @@ impl Cell {
     }
 
     /// What the host did to the loops' deadlines over the run: the simulator's slips, and each
-    /// loop that woke later than a limit of the cell (those it slipped over aside).
+    /// loop that woke later than a limit of the cell (those it slipped over aside). In lockstep
+    /// no limit is on the wall clock: a late wake-up there only slows the run.
     fn emit_host_timing(&mut self) {
         use sandcell_ipc::clock::limits;
         let statuses = self.manager.statuses();
         let total = LoopTiming::total(&statuses);
+        let lockstep = self.config.clock == crate::config::Clock::Lockstep;
         let mut broken = Vec::new();
         for s in &statuses {
             let t = s.timing;
-            if t.slips > 0 || t.max_late_ns <= limits::TICK_NS {
+            if lockstep || t.slips > 0 || t.max_late_ns <= limits::TICK_NS {
                 continue;
             }
             let ms = |ns: u64| ns / 1_000_000;
