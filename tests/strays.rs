@@ -9,9 +9,10 @@ mod common;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::cell::{CellDir, faces_done, wait_for};
+use common::cell::{CellDir, cell_command, faces_done, wait_for};
 use common::spawn;
 use common::stray::{Stray, sim_publishers};
+use sandcell_ipc::msg::JobState;
 use sandcell_ipc::runtime::create_node;
 use sandcell_ipc::services::HEARTBEAT;
 use sandcell_ipc::testing::TestDomain;
@@ -29,6 +30,15 @@ fn a_stray_publisher_and_a_replay_cannot_move_a_live_cells_robot() {
     let config = cell.config();
     let mut supervisor = spawn(&domain, "supervisor", &["run", "--config", &config]);
     wait_for("a face done", Duration::from_secs(300), || !faces_done(&cell.journal()).is_empty());
+    // Paused at its next step, so that most faces are still to come when the stray starts (in
+    // lockstep a quick face takes a fraction of a second); the paused cell's controller goes
+    // on holding the robot, so its joint commands flow for the recording.
+    let (ok, text) = cell_command(&domain, &config, &["pause"]);
+    assert!(ok, "{text}");
+    wait_for("paused", Duration::from_secs(120), || {
+        control::cell_state(domain.domain(), Duration::from_secs(2))
+            .is_ok_and(|s| s.state() == Some(JobState::Paused))
+    });
     let state = control::cell_state(domain.domain(), Duration::from_secs(5)).unwrap();
     let pid_of = |name: &str| {
         state.services().iter().find(|s| s.name.as_str() == name).map(|s| s.pid).unwrap()
@@ -88,7 +98,10 @@ fn a_stray_publisher_and_a_replay_cannot_move_a_live_cells_robot() {
             seen |= beat.pid == sim && beat.fault.as_str() == reported;
         }
     }
+    let (ok, text) = cell_command(&domain, &config, &["resume"]);
+    assert!(ok, "{text}");
     let done = faces_done(&cell.journal()).len();
+    assert!(done <= 11, "{done} faces done before the stray started");
     wait_for("two more faces done", Duration::from_secs(300), || {
         faces_done(&cell.journal()).len() >= done + 2
     });

@@ -104,14 +104,24 @@ fn a_batch_whose_console_closes_and_that_gets_sighup_mid_face_finishes() {
     BufReader::new(supervisor.0.stdout.take().unwrap()).read_line(&mut first).unwrap();
     assert!(first.starts_with("cell "), "{first}");
 
-    // A hangup in the middle of a face.
-    wait_for("a face done", Duration::from_secs(300), || !faces_done(&cell.journal()).is_empty());
-    wait_for("sanding", Duration::from_secs(120), || {
-        control::cell_state(domain.domain(), Duration::from_secs(2))
-            .is_ok_and(|s| s.state() == Some(JobState::Sanding))
-    });
+    // A hangup in the middle of a face after the first: every cell state is watched as it is
+    // published, since in lockstep a quick face is in contact for a fraction of a second.
+    let node = sandcell_ipc::runtime::create_node("test-observer", domain.domain()).unwrap();
+    let states = sandcell_ipc::services::CELL_STATE.receiver(&node, 16).unwrap();
+    let deadline = std::time::Instant::now() + Duration::from_secs(300);
+    let mut sanding = false;
+    while !sanding {
+        assert!(std::time::Instant::now() < deadline, "never sanding a face after the first");
+        states.wait(Duration::from_millis(100)).unwrap();
+        while let Some(sample) = states.receive().unwrap() {
+            let s = *sample.payload();
+            sanding |= s.state() == Some(JobState::Sanding) && s.face_position >= 1;
+        }
+    }
     // SAFETY: plain syscall on the process this test started.
     assert_eq!(unsafe { libc::kill(supervisor.0.id() as libc::pid_t, libc::SIGHUP) }, 0);
+    drop(states);
+    drop(node);
 
     let deadline = std::time::Instant::now() + Duration::from_secs(600);
     let status = loop {

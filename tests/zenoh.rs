@@ -27,7 +27,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use common::Started;
-use common::cell::CellDir;
+use common::cell::{CellDir, cell_command};
 use common::netns::{Host, root_user, site_packages};
 use sandcell_ipc::testing::TestDomain;
 use serde_json::Value;
@@ -259,6 +259,16 @@ fn a_plant_of_three_cells_on_zenoh() {
     wait_frame(&frames, "every cell sanding", Duration::from_secs(300), |f| {
         names.iter().all(|n| f.get(*n).is_some_and(|c| c["faces"].as_u64() > Some(0)))
     });
+    // In lockstep a quick batch sands its faces in seconds: every cell is paused (locally) at
+    // its next step so that it is still there for what follows, and resumed at the end. A
+    // paused cell's simulator and controller go on holding the robot at 1 kHz.
+    let local = |i: usize, command: &str| {
+        let (ok, text) = cell_command(&domains[i], &dirs[i].config(), &[command]);
+        assert!(ok, "{}: cell {command}: {text}", names[i]);
+    };
+    for i in 0..names.len() {
+        local(i, "pause");
+    }
 
     // The ROS 2 mirror, decoded by an independent client, beside a local recording.
     let recording = dirs[0].0.join("local.mcap");
@@ -399,7 +409,16 @@ fn a_plant_of_three_cells_on_zenoh() {
     let refused =
         cellscope(&viewer, &["--zenoh", &endpoint, "--cell", "cell-b", "command", "pause"]);
     assert!(!refused.0 && refused.2.contains("authenticates no one"), "{refused:?}");
-    // With the operator's credentials: paused, then resumed.
+    // With the operator's credentials: paused, then resumed (cell-a resumed locally first).
+    let paused_at =
+        |f: &BTreeMap<String, Value>, n: &str| f.get(n).is_some_and(|c| c["state"] == "paused");
+    wait_frame(&frames, "cell-a paused locally", Duration::from_secs(120), |f| {
+        paused_at(f, "cell-a")
+    });
+    local(0, "resume");
+    wait_frame(&frames, "cell-a going on", Duration::from_secs(30), |f| {
+        up(f, "cell-a") && !paused_at(f, "cell-a")
+    });
     let password = dirs[0].0.join("operator.password").display().to_string();
     let operator = |command: &str| {
         cellscope(
@@ -420,9 +439,7 @@ fn a_plant_of_three_cells_on_zenoh() {
     };
     let paused = operator("pause");
     assert!(paused.0, "{paused:?}");
-    wait_frame(&frames, "cell-a paused", Duration::from_secs(120), |f| {
-        f.get("cell-a").is_some_and(|c| c["state"] == "paused")
-    });
+    wait_frame(&frames, "cell-a paused", Duration::from_secs(120), |f| paused_at(f, "cell-a"));
     let resumed = operator("resume");
     assert!(resumed.0, "{resumed:?}");
 
@@ -450,6 +467,12 @@ fn a_plant_of_three_cells_on_zenoh() {
     println!("cell-c shown lost {lost_after:?} after its gateway was killed, and back");
 
     // Every batch ends done, undisturbed.
+    wait_frame(&frames, "cell-b and cell-c paused", Duration::from_secs(120), |f| {
+        paused_at(f, "cell-b") && paused_at(f, "cell-c")
+    });
+    for i in 1..names.len() {
+        local(i, "resume");
+    }
     for (run, dir) in runs.iter_mut().zip(&dirs) {
         let (ok, out) = run.wait(Duration::from_secs(600));
         assert!(ok, "{out}");
