@@ -216,9 +216,10 @@ fn wait_on(
 /// meanwhile and is never starved, and after [`Spin::LOCKSTEP_LIMIT`] the wait blocks as
 /// usual. A yield that takes longer than the partner's turn means other work shares the
 /// CPU: then the spin costs more than it saves (every yield hands that work a time slice), so
-/// the wait blocks at once and the next [`Spin::BACKOFF_WAITS`] waits block without spinning. Spinning is off where it
-/// cannot help: on one CPU, and on the realtime clock, whose 1 kHz processes share a pinned
-/// CPU at SCHED_FIFO, where a spin would hold off the very process it waits for.
+/// the wait blocks at once and the next [`Spin::BACKOFF_WAITS`] waits block without spinning.
+/// Spinning is off where it cannot help: on one CPU, and on the realtime clock, whose 1 kHz
+/// processes share a pinned CPU at SCHED_FIFO, where a spin would hold off the very process it
+/// waits for.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Spin {
     limit: Duration,
