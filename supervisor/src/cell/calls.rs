@@ -89,7 +89,13 @@ impl Cell {
     /// Executes one published segment to its end.
     pub(super) fn execute(&mut self, segment_id: u64) -> StepResult<ControllerReply> {
         self.moving = true;
-        let outcome = self.execute_moving(segment_id);
+        // One more look at the safety circuit before the robot counts as at rest: a door
+        // opened during the move is a door opened in motion, also when its I/O state is read
+        // only after the move's end (in lockstep a short move can end within one look).
+        let outcome = self.execute_moving(segment_id).and_then(|reply| {
+            self.watch_machine()?;
+            Ok(reply)
+        });
         self.moving = false;
         outcome
     }
