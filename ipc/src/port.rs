@@ -256,11 +256,6 @@ impl Spin {
         if cpus >= 2 { Spin { limit: Self::LOCKSTEP_LIMIT, ..Spin::none() } } else { Spin::none() }
     }
 
-    /// How long a wait looks before it blocks (zero: it blocks at once).
-    pub fn limit(&self) -> Duration {
-        self.limit
-    }
-
     /// How many times a spin found the CPU shared with other work and backed off.
     pub fn contended(&self) -> u64 {
         self.contended

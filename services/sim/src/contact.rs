@@ -17,11 +17,11 @@ use crate::object::Object;
 #[derive(Debug, Clone, Copy)]
 pub struct Motion {
     /// world_from_object.
-    pub pose: Isometry3<f64>,
+    pose: Isometry3<f64>,
     /// The point where the θ1 and θ2 axes meet, in W.
-    pub head: Vector3<f64>,
-    /// Joint velocities.
-    pub qd: Vector4<f64>,
+    head: Vector3<f64>,
+    /// Joint velocities (the angular velocity below is derived from them: set only by `new`).
+    qd: Vector4<f64>,
     /// The θ2 axis in W (θ1 orients it).
     theta2_axis: Vector3<f64>,
     /// Angular velocity of the object, W.
@@ -108,7 +108,7 @@ pub struct Scratch {
 
 impl Contact {
     /// No contact, the patch's allocation kept.
-    fn clear(&mut self, depth_m: f64) {
+    pub(crate) fn clear(&mut self, depth_m: f64) {
         let mut patch = std::mem::take(&mut self.patch);
         patch.clear();
         *self = Contact { depth_m, patch, ..Contact::default() };

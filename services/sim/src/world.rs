@@ -423,7 +423,7 @@ impl World {
         let belt = self.belt_now();
         let out = if substep { &mut self.substep_contact } else { &mut self.contact };
         if !self.devices.holding() {
-            *out = Contact::default();
+            out.clear(0.0);
             return;
         }
         let q: [f64; 4] = self.state.q.into();
