@@ -1,7 +1,8 @@
 //! `cellscope` against live cells: `nodes` sees a killed service dead, `hz` measures the 1 kHz
 //! joint state in realtime, `echo --json` decodes every message type of a quick batch, `record`
-//! then `replay` gives back every sample byte for byte, read by the mcap crate and by Python's
-//! `mcap` package; `plot` draws a PNG and a corrupt file gets a clear error.
+//! then `replay` gives back every sample byte for byte from the compressed file, read by the mcap
+//! crate and by Python's `mcap` package; `plot` draws a PNG, a file cut short is read up to its
+//! last complete chunk and said so, and a file with nothing readable gets a clear error.
 
 mod common;
 
@@ -233,7 +234,7 @@ fn a_recording_replays_every_sample_byte_for_byte_and_plots_and_a_corrupt_file_i
     let pip = Command::new("python3")
         .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--target"])
         .arg(&site)
-        .arg("mcap")
+        .args(["mcap", "zstandard"])
         .output()
         .expect("python3 with pip (the test installs the mcap package from PyPI)");
     assert!(pip.status.success(), "pip install mcap: {}", String::from_utf8_lossy(&pip.stderr));
@@ -247,10 +248,22 @@ fn a_recording_replays_every_sample_byte_for_byte_and_plots_and_a_corrupt_file_i
         .unwrap();
     assert!(python.status.success(), "{}", String::from_utf8_lossy(&python.stderr));
     let text = String::from_utf8_lossy(&python.stdout);
+    let count = |topic: &str| {
+        text.lines()
+            .find_map(|l| l.strip_prefix(&format!("{topic} ")))
+            .and_then(|n| n.parse::<usize>().ok())
+            .unwrap_or_else(|| panic!("no channel {topic}: {text}"))
+    };
     for service in services {
         let n = recorded[service].len();
-        assert!(text.contains(&format!("{service} {n}\n")), "json channel of {service}: {text}");
-        assert!(text.contains(&format!("{service}/raw {n}\n")), "raw channel of {service}: {text}");
+        assert_eq!(count(&format!("{service}/raw")), n, "raw channel of {service}: {text}");
+        // The JSON view: every heartbeat, one sample of the 1 kHz streams per 20 ms.
+        let views = count(service);
+        if service == "sandcell/health/heartbeat" {
+            assert_eq!(views, n, "{text}");
+        } else {
+            assert!(views.abs_diff(n / 20) <= 2, "{service}: {views} views of {n}: {text}");
+        }
     }
 
     // A plot of the recording (joint traces; no controller status in it).
@@ -262,10 +275,24 @@ fn a_recording_replays_every_sample_byte_for_byte_and_plots_and_a_corrupt_file_i
     let image = std::fs::read(&png).unwrap();
     assert!(image.starts_with(b"\x89PNG\r\n\x1a\n") && image.len() > 10_000);
 
-    // A corrupt file: named, with what is wrong.
-    let corrupt = dir.0.join("corrupt.mcap");
+    // A file cut short (a recorder killed): read up to its last complete chunk, and said so.
+    let cut = dir.0.join("cut.mcap");
     let bytes = std::fs::read(&original).unwrap();
-    std::fs::write(&corrupt, &bytes[..bytes.len() / 2]).unwrap();
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let out =
+        cellscope(&target, &["plot", "--from", cut.to_str().unwrap(), "-o", png.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("cut.mcap: cut short") && stderr.contains("recovered"), "{stderr}");
+    let info = stdout_of(&cellscope(&target, &["info", cut.to_str().unwrap()]));
+    assert!(
+        info.contains("cut short") && info.contains("sandcell/robot/joint_state/raw"),
+        "{info}"
+    );
+
+    // A file with nothing readable: named, with what is wrong.
+    let corrupt = dir.0.join("corrupt.mcap");
+    std::fs::write(&corrupt, &bytes[..64]).unwrap();
     for args in [
         vec!["plot", "--from", corrupt.to_str().unwrap(), "-o", png.to_str().unwrap()],
         vec!["replay", corrupt.to_str().unwrap(), "--speed", "0"],

@@ -105,19 +105,24 @@ fn cellscope(host: &Host, args: &[&str]) -> (bool, String, String) {
     )
 }
 
-/// The JSON messages of a recording's channel, by their cell time in ns.
+/// Every recorded sample of a service as JSON, by its cell time in ns: decoded from its raw
+/// channel (a local recording's; its JSON view keeps fewer of the 1 kHz samples), else the JSON
+/// channel (a recording over Zenoh has JSON only).
 fn recorded(file: &Path, service: &str) -> BTreeMap<u64, Value> {
     let bytes = std::fs::read(file).unwrap();
-    let mut out = BTreeMap::new();
+    let (mut raw, mut json) = (BTreeMap::new(), BTreeMap::new());
+    let at = |value: &Value| (value["stamp"]["cell_time_s"].as_f64().unwrap() * 1e9).round() as u64;
     for message in mcap::MessageStream::new(&bytes).unwrap() {
         let message = message.unwrap();
-        if message.channel.topic == service && message.channel.message_encoding == "json" {
+        if message.channel.topic == format!("{service}/raw") {
+            let value = sandcell_cellscope::recording::view_of(service, &message.data).unwrap();
+            raw.insert(at(&value), value);
+        } else if message.channel.topic == service && message.channel.message_encoding == "json" {
             let value: Value = serde_json::from_slice(&message.data).unwrap();
-            let ns = (value["stamp"]["cell_time_s"].as_f64().unwrap() * 1e9).round() as u64;
-            out.insert(ns, value);
+            json.insert(at(&value), value);
         }
     }
-    out
+    if raw.is_empty() { json } else { raw }
 }
 
 /// `sandcell run` of a cell on its host, its output in a file; stopped (SIGTERM: the supervisor

@@ -64,13 +64,15 @@ pub struct RpcQos {
 }
 
 /// The 1 kHz streams: joint state, joint command, wrench, controller status. A subscriber that
-/// records or plots asks for a buffer of one second; the controller asks for a small one.
+/// plots asks for a buffer of one second; the recorder for the largest, 8 s of real time and
+/// 170 ms of a lockstep cell at 48×, so that it keeps up with a cell at full speed; the
+/// controller asks for a small one.
 pub const STREAM_QOS: PubSubQos = PubSubQos {
     max_publishers: 2,
     max_subscribers: 8,
     max_nodes: 16,
     history_size: 1,
-    subscriber_max_buffer_size: 1024,
+    subscriber_max_buffer_size: 8192,
     subscriber_max_borrowed_samples: 4,
     safe_overflow: true,
     max_slice_len: 1,

@@ -9,7 +9,8 @@
 //!   trajectories summarised;
 //! - `hz SERVICE`: rate, period statistics, jitter and sequence gaps;
 //! - `state`: the supervisor's cell state, live;
-//! - `record` / `replay`: MCAP files that Foxglove opens, replayed byte for byte;
+//! - `record` / `replay` / `info`: compressed MCAP files that Foxglove opens, replayed byte
+//!   for byte, a file cut short read up to its last complete chunk;
 //! - `plot`: force, z_q, u and joint traces from a recording, to PNG or SVG;
 //! - `top`: a live dashboard of every service.
 
@@ -25,6 +26,8 @@ pub mod hz;
 pub mod inspect;
 pub mod mcap_io;
 pub mod plot;
+pub mod recorder;
+pub mod recording;
 pub mod remote;
 pub mod top;
 pub mod topics;
@@ -128,6 +131,18 @@ pub enum Command {
         /// Stop after this many samples in all.
         #[arg(long)]
         count: Option<u64>,
+        /// How the file's chunks are compressed.
+        #[arg(long, value_enum, default_value_t = recording::Compression::Zstd)]
+        compression: recording::Compression,
+    },
+    /// A recording's metadata (batch, object, recorder), its channels with their messages and
+    /// bytes, and for a file cut short (a recorder killed) how much of it was recovered.
+    Info {
+        /// The MCAP file.
+        file: PathBuf,
+        /// One JSON object.
+        #[arg(long)]
+        json: bool,
     },
     /// Publish a recording onto the cell's services again, byte for byte, into a domain where
     /// no cell runs. A live domain (a supervisor alive, or a publisher already on a recorded
@@ -225,9 +240,11 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> anyho
             &stop,
         ),
         Command::State { once, json } => inspect::state(&domain, once, json, &stop),
-        Command::Record { output, services, duration_s, count } => {
-            mcap_io::record(&domain, &output, &services, seconds(duration_s), count, &stop)
+        Command::Record { output, services, duration_s, count, compression } => {
+            let until = topics::Until::new(count, seconds(duration_s), &stop);
+            mcap_io::record(&domain, &output, &services, compression, &until)
         }
+        Command::Info { file, json } => mcap_io::info(&file, json),
         Command::Replay { file, speed, services, into_live_cell } => {
             mcap_io::replay(&domain, &file, speed, &services, into_live_cell, &stop)
         }
@@ -288,7 +305,7 @@ fn over_zenoh(
             println!("{}: {bytes} bytes", output.display());
             Ok(())
         }
-        Command::Record { output, services, duration_s, count } => {
+        Command::Record { output, services, duration_s, count, compression: _ } => {
             remote.record(&output, &services, &topics::Until::new(count, seconds(duration_s), stop))
         }
         Command::Top { refresh_ms, frames } => {
@@ -296,6 +313,7 @@ fn over_zenoh(
         }
         Command::Nodes { .. }
         | Command::Services { .. }
+        | Command::Info { .. }
         | Command::Replay { .. }
         | Command::Plot { .. } => anyhow::bail!(
             "this command reads the cell's shared memory: run it on the cell's PC (over Zenoh: \

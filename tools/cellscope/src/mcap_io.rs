@@ -1,228 +1,108 @@
-//! `record` and `replay`: MCAP files.
-//!
-//! Every recorded service has two channels:
-//! - `<service>`: JSON (`message_encoding = "json"`, a JSON Schema), every message decoded as
-//!   `echo --json` prints it, so Foxglove plots any field; the clouds as `foxglove.PointCloud`
-//!   (x, y, z, intensity as float32, 16 bytes a point), so Foxglove's 3D panel shows them;
-//! - `<service>/raw`: the sample's bytes as they crossed shared memory
-//!   (`message_encoding = "sandcell/raw"`, schema = the wire type's name), which `replay`
-//!   publishes again byte for byte, stamps (sequence numbers and times) included.
+//! `record`, `replay` and `info`: MCAP files (the format is [`crate::recording`]'s).
 
 use std::collections::BTreeMap;
 use std::io::Write as _;
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use sandcell_ipc::Domain;
-use sandcell_ipc::msg::{Point, Stamped, Wire, slice_bytes, slice_from_bytes};
-use sandcell_ipc::runtime::{create_node, mono_now_ns};
+use sandcell_ipc::msg::{Wire, slice_from_bytes};
 use serde_json::{Value, json};
 
+use crate::recording::{self, Compression, Drain, RecordingFile};
 use crate::topics::{Until, with_topic};
-use sandcell_ipc::describe::{Describe, DescribeSlice, point_cloud_schema};
-
-/// The message encoding of the raw channels.
-pub const RAW_ENCODING: &str = "sandcell/raw";
-
-fn wall_ns() -> u64 {
-    SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
-}
-
-/// A recorded sample on its way to the file.
-struct Entry {
-    service: &'static str,
-    seq: u64,
-    publish_mono_ns: u64,
-    received_mono_ns: u64,
-    json: Value,
-    raw: Vec<u8>,
-}
-
-/// Drains one subscription into the batch to write.
-type Source = Box<dyn FnMut(&mut Vec<Entry>) -> anyhow::Result<()>>;
-
-/// Channel ids of one service.
-struct Channels {
-    json: u16,
-    raw: u16,
-}
-
-fn channels<W: std::io::Write + std::io::Seek>(
-    writer: &mut mcap::Writer<W>,
-    service: &str,
-    wire_type: &str,
-    element_type: Option<&str>,
-) -> anyhow::Result<Channels> {
-    let json = json_channel(writer, service, wire_type, element_type)?;
-    let layout = match element_type {
-        Some(element) => format!(
-            "little-endian repr(C): u32 header length, the {wire_type} header, then [{element}]"
-        ),
-        None => format!("little-endian repr(C) {wire_type}"),
-    };
-    let raw_schema = writer.add_schema(wire_type, "sandcell/layout", layout.as_bytes())?;
-    let mut metadata = BTreeMap::new();
-    metadata.insert("sandcell.service".to_owned(), service.to_owned());
-    metadata.insert("sandcell.type".to_owned(), wire_type.to_owned());
-    if let Some(element) = element_type {
-        metadata.insert("sandcell.element".to_owned(), element.to_owned());
-    }
-    let raw = writer.add_channel(raw_schema, &format!("{service}/raw"), RAW_ENCODING, &metadata)?;
-    Ok(Channels { json, raw })
-}
-
-/// The JSON channel of a service (what `echo --json` prints, a cloud as `foxglove.PointCloud`).
-pub(crate) fn json_channel<W: std::io::Write + std::io::Seek>(
-    writer: &mut mcap::Writer<W>,
-    service: &str,
-    wire_type: &str,
-    element_type: Option<&str>,
-) -> anyhow::Result<u16> {
-    let (schema_name, schema) = if element_type == Some(Point::wire_name()) {
-        ("foxglove.PointCloud".to_owned(), point_cloud_schema())
-    } else {
-        let name = wire_type.replace('/', ".");
-        let schema = json!({ "$schema": "https://json-schema.org/draft/2020-12/schema",
-            "title": name, "type": "object" });
-        (name, schema)
-    };
-    let json_schema =
-        writer.add_schema(&schema_name, "jsonschema", schema.to_string().as_bytes())?;
-    Ok(writer.add_channel(json_schema, service, "json", &BTreeMap::new())?)
-}
-
-/// Wall-clock time, ns since the Unix epoch.
-pub(crate) fn wall_now_ns() -> u64 {
-    wall_ns()
-}
 
 /// `record -o FILE [SERVICES…]`.
 pub fn record(
     domain: &Domain,
     output: &Path,
     services: &[String],
-    duration: Option<Duration>,
-    count: Option<u64>,
-    stop: &Arc<AtomicBool>,
+    compression: Compression,
+    until: &Until,
 ) -> anyhow::Result<()> {
+    let mut metadata = BTreeMap::new();
+    metadata.insert("domain".to_owned(), domain.name().to_owned());
+    metadata.insert("recorder".to_owned(), "cellscope record".to_owned());
+    metadata.insert("compression".to_owned(), compression.name().to_owned());
+    let mut file = RecordingFile::create(output, compression, &metadata)?;
+    let mut drain =
+        Drain::start(domain, &format!("cellscope-record-{}", std::process::id()), services)?;
     let names: Vec<String> = if services.is_empty() {
         crate::topics::all().into_iter().map(str::to_owned).collect()
     } else {
         services.to_vec()
     };
-    let node = create_node(&format!("cellscope-record-{}", std::process::id()), domain)?;
-    let file = std::fs::File::create(output)
-        .with_context(|| format!("cannot create the recording {}", output.display()))?;
-    let mut writer = mcap::WriteOptions::new()
-        .compression(None)
-        .profile("sandcell")
-        .create(std::io::BufWriter::new(file))?;
-    let mut sources: Vec<Source> = Vec::new();
-    let mut ids: BTreeMap<&'static str, Channels> = BTreeMap::new();
-    for name in &names {
-        with_topic!(
-            name,
-            |topic| {
-                let rx = topic.receiver(&node, 1024)?;
-                let service = topic.name;
-                ids.insert(service, channels(&mut writer, service, topic_type(topic), None)?);
-                sources.push(Box::new(move |out: &mut Vec<Entry>| {
-                    while let Some(sample) = rx.receive()? {
-                        let value = *sample.payload();
-                        out.push(Entry {
-                            service,
-                            seq: value.stamp().seq,
-                            publish_mono_ns: value.stamp().publish_mono_ns,
-                            received_mono_ns: mono_now_ns(),
-                            json: value.json(),
-                            raw: value.as_bytes().to_vec(),
-                        });
-                    }
-                    Ok(())
-                }));
-            },
-            |topic| {
-                let rx = topic.receiver(&node, 4)?;
-                let service = topic.name;
-                let (header_type, element_type) = slice_types(topic);
-                ids.insert(
-                    service,
-                    channels(&mut writer, service, header_type, Some(element_type))?,
-                );
-                sources.push(Box::new(move |out: &mut Vec<Entry>| {
-                    while let Some(sample) = rx.receive()? {
-                        let header = *sample.user_header();
-                        let elements = sample.payload();
-                        let header_bytes = header.as_bytes();
-                        let mut raw =
-                            Vec::with_capacity(4 + header_bytes.len() + size_of_val(elements));
-                        raw.extend_from_slice(&(header_bytes.len() as u32).to_le_bytes());
-                        raw.extend_from_slice(header_bytes);
-                        raw.extend_from_slice(slice_bytes(elements));
-                        out.push(Entry {
-                            service,
-                            seq: header.stamp().seq,
-                            publish_mono_ns: header.stamp().publish_mono_ns,
-                            received_mono_ns: mono_now_ns(),
-                            json: header.record_json(elements),
-                            raw,
-                        });
-                    }
-                    Ok(())
-                }));
-            }
-        )?;
-    }
     println!("{}", json!({ "ready": true, "services": names }));
     std::io::stdout().flush()?;
-    let until = Until::new(count, duration, stop);
-    let (mono0, wall0) = (mono_now_ns(), wall_ns());
-    let mut written: BTreeMap<&'static str, u64> = BTreeMap::new();
-    let mut total = 0u64;
-    let mut batch = Vec::new();
-    while !until.done(total) {
-        std::thread::sleep(Duration::from_millis(1));
-        for source in &mut sources {
-            source(&mut batch)?;
-        }
-        for entry in batch.drain(..) {
-            let Some(ch) = ids.get(entry.service) else { continue };
-            let log_time = wall0 + entry.received_mono_ns.saturating_sub(mono0);
-            let publish_time = log_time
-                .saturating_sub(entry.received_mono_ns.saturating_sub(entry.publish_mono_ns));
-            let header = |channel_id| mcap::records::MessageHeader {
-                channel_id,
-                sequence: entry.seq as u32,
-                log_time,
-                publish_time,
-            };
-            writer.write_to_known_channel(&header(ch.json), entry.json.to_string().as_bytes())?;
-            writer.write_to_known_channel(&header(ch.raw), &entry.raw)?;
-            *written.entry(entry.service).or_default() += 1;
-            total += 1;
-        }
-    }
-    writer.finish()?;
-    let summary: Vec<Value> =
-        written.iter().map(|(s, n)| json!({ "service": s, "samples": n })).collect();
-    println!(
-        "{}",
-        json!({ "recorded": total, "file": output.display().to_string(), "services": summary })
-    );
+    let taken = recording::write_until(&mut drain, &mut file, |total| until.done(total))?;
+    let path = file.path().display().to_string();
+    let written = file.finish()?;
+    let total: u64 = written.values().map(|w| w.samples).sum();
+    let summary: Vec<Value> = written
+        .iter()
+        .map(|(s, w)| {
+            let missing = taken.get(s).map_or(0, |t| t.missing);
+            json!({ "service": s, "samples": w.samples, "missing": missing })
+        })
+        .collect();
+    let bytes = std::fs::metadata(output).map_or(0, |m| m.len());
+    println!("{}", json!({ "recorded": total, "file": path, "bytes": bytes, "services": summary }));
     Ok(())
 }
 
-fn topic_type<T: Wire>(_topic: &sandcell_ipc::services::Topic<T>) -> &'static str {
-    T::wire_name()
-}
-
-fn slice_types<H: Wire, P: Wire>(
-    _topic: &sandcell_ipc::services::SliceTopic<H, P>,
-) -> (&'static str, &'static str) {
-    (H::wire_name(), P::wire_name())
+/// `info FILE`: the file's metadata, per channel its messages and bytes, and how much of a
+/// cut file was recovered.
+pub fn info(file: &Path, as_json: bool) -> anyhow::Result<()> {
+    let bytes = std::fs::read(file).with_context(|| format!("cannot read {}", file.display()))?;
+    let recovered = recording::read(file, &bytes)?;
+    let mut channels: BTreeMap<&str, (u64, u64)> = BTreeMap::new();
+    for message in &recovered.messages {
+        let c = channels.entry(message.channel.topic.as_str()).or_default();
+        c.0 += 1;
+        c.1 += message.data.len() as u64;
+    }
+    let span = match (recovered.messages.first(), recovered.messages.last()) {
+        (Some(a), Some(b)) => b.log_time.saturating_sub(a.log_time) as f64 * 1e-9,
+        _ => 0.0,
+    };
+    let complete = recovered.cut.is_none();
+    if as_json {
+        let list: Vec<Value> = channels
+            .iter()
+            .map(|(t, (n, b))| json!({ "channel": t, "messages": n, "bytes": b }))
+            .collect();
+        println!(
+            "{}",
+            json!({ "file": file.display().to_string(), "bytes": bytes.len(),
+                "complete": complete, "cut": recovered.cut, "messages": recovered.messages.len(),
+                "span_s": span, "metadata": recovered.metadata, "channels": list })
+        );
+        return Ok(());
+    }
+    println!(
+        "{}: {} bytes, {} messages over {span:.1} s",
+        file.display(),
+        bytes.len(),
+        recovered.messages.len()
+    );
+    match &recovered.cut {
+        None => println!("complete"),
+        Some(why) => println!(
+            "cut short ({why}): recovered {} messages up to its last complete chunk",
+            recovered.messages.len()
+        ),
+    }
+    for (key, value) in &recovered.metadata {
+        println!("  {key}: {value}");
+    }
+    println!("{:<44} {:>10} {:>14}", "channel", "messages", "bytes (raw)");
+    for (topic, (n, b)) in &channels {
+        println!("{topic:<44} {n:>10} {b:>14}");
+    }
+    Ok(())
 }
 
 /// Publishes one recorded sample.
@@ -241,49 +121,54 @@ pub fn replay(
         anyhow::bail!("--speed {speed}: give a factor ≥ 0 (0: as fast as possible)");
     }
     let bytes = std::fs::read(file).with_context(|| format!("cannot read {}", file.display()))?;
-    let bad = |e: &dyn std::fmt::Display| {
-        anyhow::anyhow!("{} is not a readable MCAP recording: {e}", file.display())
-    };
-    let node = create_node(&format!("cellscope-replay-{}", std::process::id()), domain)?;
-    let services = recorded_services(&bytes, only).map_err(|e| bad(&e))?;
+    let recovered = recording::read(file, &bytes)?;
+    recording::say_recovered(file, &recovered);
+    let node = sandcell_ipc::runtime::create_node(
+        &format!("cellscope-replay-{}", std::process::id()),
+        domain,
+    )?;
+    let mut samples = Vec::new();
+    for message in &recovered.messages {
+        let sample = recording::raw_sample(message)
+            .with_context(|| format!("{}: at {} ns", file.display(), message.log_time))?;
+        if let Some(sample) = sample
+            && (only.is_empty() || only.iter().any(|s| s == sample.service))
+        {
+            samples.push(sample);
+        }
+    }
+    let services: Vec<String> = samples
+        .iter()
+        .map(|s| s.service.to_owned())
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
     check_replay_target(domain, &node, &services, into_live_cell)?;
     let mut publishers: BTreeMap<String, Publish> = BTreeMap::new();
     let mut counts: BTreeMap<String, u64> = BTreeMap::new();
     let mut first: Option<(u64, Instant)> = None;
-    let stream = mcap::MessageStream::new(&bytes).map_err(|e| bad(&e))?;
-    for message in stream {
+    for sample in &samples {
         if stop.load(std::sync::atomic::Ordering::Relaxed) {
             break;
         }
-        let message = message.map_err(|e| bad(&e))?;
-        if message.channel.message_encoding != RAW_ENCODING {
-            continue;
-        }
-        let Some(service) = message.channel.metadata.get("sandcell.service") else { continue };
-        if !only.is_empty() && !only.iter().any(|s| s == service) {
-            continue;
-        }
-        let recorded_type =
-            message.channel.metadata.get("sandcell.type").cloned().unwrap_or_default();
+        let service = sample.service;
         if !publishers.contains_key(service) {
-            let publish = publisher(&node, service, &recorded_type)?;
-            publishers.insert(service.clone(), publish);
+            let publish = publisher(&node, service, sample.wire_type)?;
+            publishers.insert(service.to_owned(), publish);
         }
-        let (t0, wall0) = *first.get_or_insert((message.log_time, Instant::now()));
+        let (t0, wall0) = *first.get_or_insert((sample.log_time, Instant::now()));
         if speed > 0.0 {
             let due = wall0
-                + Duration::from_secs_f64(
-                    message.log_time.saturating_sub(t0) as f64 * 1e-9 / speed,
-                );
+                + Duration::from_secs_f64(sample.log_time.saturating_sub(t0) as f64 * 1e-9 / speed);
             if let Some(wait) = due.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
             }
         }
         let publish = publishers.get_mut(service).expect("inserted above");
-        publish(&message.data).with_context(|| {
-            format!("{}: a {service} message at {} ns", file.display(), message.log_time)
+        publish(&sample.bytes).with_context(|| {
+            format!("{}: a {service} message at {} ns", file.display(), sample.log_time)
         })?;
-        *counts.entry(service.clone()).or_default() += 1;
+        *counts.entry(service.to_owned()).or_default() += 1;
     }
     if counts.is_empty() {
         anyhow::bail!(
@@ -296,23 +181,6 @@ pub fn replay(
         println!("{}", json!({ "service": service, "replayed": n }));
     }
     Ok(())
-}
-
-/// The services of a recording's raw channels that `only` (if not empty) names.
-fn recorded_services(bytes: &[u8], only: &[String]) -> Result<Vec<String>, mcap::McapError> {
-    let mut services = std::collections::BTreeSet::new();
-    for message in mcap::MessageStream::new(bytes)? {
-        let message = message?;
-        if message.channel.message_encoding != RAW_ENCODING {
-            continue;
-        }
-        if let Some(service) = message.channel.metadata.get("sandcell.service")
-            && (only.is_empty() || only.contains(service))
-        {
-            services.insert(service.clone());
-        }
-    }
-    Ok(services.into_iter().collect())
 }
 
 /// Refuses a replay into a live cell: one whose supervisor is alive, or where a recorded
@@ -399,8 +267,8 @@ fn publisher(
     with_topic!(
         service,
         |topic| {
-            if recorded_type != topic_type(topic) {
-                return Err(mismatch(topic_type(topic)));
+            if recorded_type != recording::topic_type(topic) {
+                return Err(mismatch(recording::topic_type(topic)));
             }
             let mut tx = topic.sender(node)?;
             let service = topic.name;
@@ -413,7 +281,7 @@ fn publisher(
             }) as Publish
         },
         |topic| {
-            let (header_type, _) = slice_types(topic);
+            let (header_type, _) = recording::slice_types(topic);
             if recorded_type != header_type {
                 return Err(mismatch(header_type));
             }
@@ -422,11 +290,9 @@ fn publisher(
             Box::new(move |bytes: &[u8]| {
                 let corrupt =
                     || anyhow::anyhow!("a damaged {service} sample ({} bytes)", bytes.len());
-                let len = bytes.get(..4).ok_or_else(corrupt)?;
-                let len = u32::from_le_bytes([len[0], len[1], len[2], len[3]]) as usize;
-                let header =
-                    bytes.get(4..4 + len).and_then(Wire::from_bytes).ok_or_else(corrupt)?;
-                let elements = slice_from_bytes(&bytes[4 + len..]).ok_or_else(corrupt)?;
+                let (header, elements) = recording::split_slice(bytes).ok_or_else(corrupt)?;
+                let header = Wire::from_bytes(header).ok_or_else(corrupt)?;
+                let elements = slice_from_bytes(elements).ok_or_else(corrupt)?;
                 tx.send_verbatim(header, &elements)?;
                 Ok(())
             }) as Publish

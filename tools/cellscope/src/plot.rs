@@ -27,13 +27,11 @@ pub struct Traces {
 /// Reads the traces of a recording (its raw channels).
 pub fn read(file: &Path) -> anyhow::Result<Traces> {
     let bytes = std::fs::read(file).with_context(|| format!("cannot read {}", file.display()))?;
-    let bad = |e: &dyn std::fmt::Display| {
-        anyhow::anyhow!("{} is not a readable MCAP recording: {e}", file.display())
-    };
+    let recovered = crate::recording::read(file, &bytes)?;
+    crate::recording::say_recovered(file, &recovered);
     let mut traces = Traces::default();
-    for message in mcap::MessageStream::new(&bytes).map_err(|e| bad(&e))? {
-        let message = message.map_err(|e| bad(&e))?;
-        if message.channel.message_encoding != crate::mcap_io::RAW_ENCODING {
+    for message in &recovered.messages {
+        if message.channel.message_encoding != crate::recording::RAW_ENCODING {
             continue;
         }
         let service = message.channel.metadata.get("sandcell.service").map(String::as_str);

@@ -188,7 +188,7 @@ impl Remote {
         let file = std::fs::File::create(output)
             .with_context(|| format!("cannot create the recording {}", output.display()))?;
         let mut writer = mcap::WriteOptions::new()
-            .compression(None)
+            .compression(Some(mcap::Compression::Zstd))
             .profile("sandcell")
             .create(std::io::BufWriter::new(file))?;
         let mut channels = Vec::new();
@@ -197,7 +197,12 @@ impl Remote {
             let key = self.topic_key(name)?;
             let info = sandcell_ipc::services::lookup(name)
                 .ok_or_else(|| anyhow::anyhow!("unknown service {name:?}"))?;
-            channels.push(crate::mcap_io::json_channel(&mut writer, name, info.payload, None)?);
+            channels.push(crate::recording::json_channel(
+                &mut writer,
+                name,
+                info.payload,
+                &BTreeMap::new(),
+            )?);
             let tx = tx.clone();
             subscribers.push(
                 self.session
@@ -205,7 +210,7 @@ impl Remote {
                     .callback(move |sample| {
                         let bytes = sample.payload().to_bytes().into_owned();
                         // A full queue (the file cannot keep up) drops the sample.
-                        let _ = tx.try_send((index, bytes, crate::mcap_io::wall_now_ns()));
+                        let _ = tx.try_send((index, bytes, crate::recording::wall_now_ns()));
                     })
                     .wait()
                     .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?,
