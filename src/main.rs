@@ -38,6 +38,10 @@ enum Command {
         /// Report every step as one JSON object per line (for scripts and CI) instead of text.
         #[arg(long)]
         json: bool,
+        /// Do not record this batch (by default every batch is recorded into the state
+        /// folder's recordings/, as the config's [record] says).
+        #[arg(long)]
+        no_record: bool,
     },
     /// Cell configs.
     #[command(subcommand)]
@@ -215,6 +219,7 @@ fn service(name: &str, args: Vec<String>) -> anyhow::Result<()> {
         "ethercat" => sandcell_ethercat::driver::service::run(service_args(name, args)?),
         "scanner-files" => sandcell_scanfiles::service::run(service_args(name, args)?),
         "scanner-ros2" => sandcell_gateway::scanner::run(service_args(name, args)?),
+        "recorder" => sandcell_cellscope::recorder::run(service_args(name, args)?),
         _ => anyhow::bail!(
             "unknown service {name:?}: this build runs {}",
             sandcell_supervisor::config::BUILTINS.join(", ")
@@ -234,7 +239,7 @@ fn main() {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Run { config, realtime, new_batch, paused, json } => {
+        Command::Run { config, realtime, new_batch, paused, json, no_record } => {
             let exe = std::env::current_exe()
                 .map_err(|e| anyhow::anyhow!("cannot find the sandcell executable: {e}"))?;
             // A cell on the wall clock: first 2 s of the host check, and its verdict (a config
@@ -251,6 +256,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 new_batch,
                 paused,
                 json,
+                no_record,
                 exe,
             })
         }

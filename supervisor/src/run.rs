@@ -28,6 +28,8 @@ pub struct RunOptions {
     pub paused: bool,
     /// Report the batch as JSON lines (one object per event) instead of text.
     pub json: bool,
+    /// Do not record the batch (the config's `[record]` notwithstanding).
+    pub no_record: bool,
     /// The `sandcell` executable the builtin services run from.
     pub exe: PathBuf,
 }
@@ -38,6 +40,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     if options.realtime {
         config.clock = Clock::Realtime;
     }
+    config.set_recording(!options.no_record);
     let domain = config.domain()?;
     let state_dir = config.state_dir();
     std::fs::create_dir_all(&state_dir).map_err(|e| {
@@ -231,7 +234,25 @@ fn process_specs(
     driver_args.insert("sim", vec!["--serve".into(), simulated.join(",")]);
     // The gateway publishes the journal's records as they are written.
     let journal = state_dir.join("journal.jsonl").display().to_string();
-    driver_args.insert("gateway", vec!["--journal".into(), journal]);
+    driver_args.insert("gateway", vec!["--journal".into(), journal.clone()]);
+    // The recorder: the batch's samples into the state folder.
+    let record = &config.record;
+    let mut recorder = vec![
+        "--folder".to_owned(),
+        state_dir.join(&record.folder).display().to_string(),
+        "--journal".to_owned(),
+        journal,
+        "--keep-gb".to_owned(),
+        record.keep_gb.to_string(),
+        "--file-mb".to_owned(),
+        record.file_mb.to_string(),
+        "--compression".to_owned(),
+        record.compression.clone(),
+    ];
+    for service in &record.services {
+        recorder.extend(["--service".to_owned(), service.clone()]);
+    }
+    driver_args.insert("recorder", recorder);
     let logs = config.state_dir().join("logs");
     let mut env = vec![(sandcell_ipc::domain::DOMAIN_ENV.to_owned(), domain.name().to_owned())];
     if let Some(root) = domain.root() {

@@ -17,11 +17,13 @@ use serde::Deserialize;
 mod devices;
 mod digest;
 mod machine;
+mod record;
 mod services;
 
 pub use devices::{Backend, DeviceConfig, DeviceSettings, Devices};
 pub use digest::{CellDigest, FileDigest};
 pub use machine::MachineConfig;
+pub use record::RecordConfig;
 pub use services::{BUILTINS, REQUIRED_ROLES, RestartPolicy, ServiceConfig};
 
 /// A cell config.
@@ -52,6 +54,9 @@ pub struct CellConfig {
     /// How the job works the gripper, the back plate and the belt.
     #[serde(default)]
     pub machine: MachineConfig,
+    /// Recording every batch.
+    #[serde(default)]
+    pub record: RecordConfig,
     /// The processes of the cell, by name.
     pub services: BTreeMap<String, ServiceConfig>,
     /// The folder relative paths are taken from (the config file's).
@@ -248,6 +253,25 @@ impl CellConfig {
         self.services.iter().find(|(_, s)| s.role() == Some(role)).map(|(name, _)| name.as_str())
     }
 
+    /// True when recording adds a `recorder` service to those the config names.
+    fn recorder_added(&self) -> bool {
+        self.record.enabled && self.service_with_role("recorder").is_none()
+    }
+
+    /// The services with the recorder as recording asks: a `recorder` service added when
+    /// `record` (the config's `[record] enabled`, and not `--no-record`) and none is named,
+    /// every recorder removed otherwise.
+    pub fn set_recording(&mut self, record: bool) {
+        self.record.enabled &= record;
+        if self.recorder_added() {
+            let recorder: ServiceConfig =
+                toml::from_str("builtin = \"recorder\"").expect("a valid service table");
+            self.services.insert("recorder".to_owned(), recorder);
+        } else if !self.record.enabled {
+            self.services.retain(|_, s| s.role() != Some("recorder"));
+        }
+    }
+
     /// Checks ranges, consistency, and every file the config points at.
     pub fn check(&self) -> Result<(), ConfigError> {
         let bad = |key: &str, message: String| {
@@ -283,12 +307,16 @@ impl CellConfig {
         if !(1..=20).contains(&q.max_attempts) {
             return bad("quality.max-attempts", format!("{}: give 1 to 20", q.max_attempts));
         }
-        if self.services.len() > sandcell_ipc::msg::MAX_SERVICES {
+        if let Err((key, message)) = self.record.check() {
+            return bad(&key, message);
+        }
+        let count = self.services.len() + usize::from(self.recorder_added());
+        if count > sandcell_ipc::msg::MAX_SERVICES {
             return bad(
                 "services",
                 format!(
-                    "{} services: a cell runs at most {}",
-                    self.services.len(),
+                    "{count} services{}: a cell runs at most {}",
+                    if self.recorder_added() { " with the recorder" } else { "" },
                     sandcell_ipc::msg::MAX_SERVICES
                 ),
             );
@@ -692,6 +720,36 @@ mod tests {
         let config = CellConfig::parse(text, &base()).map_err(|e| e.to_string())?;
         config.check().map_err(|e| e.to_string())?;
         Ok(config)
+    }
+
+    #[test]
+    fn every_batch_is_recorded_unless_the_config_or_the_run_says_not() {
+        let mut config = check(&minimal()).unwrap();
+        assert_eq!(config.record, RecordConfig::default());
+        config.set_recording(true);
+        assert_eq!(config.services["recorder"].role(), Some("recorder"));
+        config.set_recording(false);
+        assert!(!config.services.contains_key("recorder") && !config.record.enabled);
+        let mut off = check(&format!("{}\n[record]\nenabled = false\n", minimal())).unwrap();
+        off.set_recording(true);
+        assert!(!off.services.contains_key("recorder"));
+        // A recorder the config names is kept, with its own restart policy.
+        let named = format!(
+            "{}\n[services.rec]\nbuiltin = \"recorder\"\nrestart = \"always\"\n",
+            minimal()
+        );
+        let mut named = check(&named).unwrap();
+        named.set_recording(true);
+        assert!(named.services.contains_key("rec") && !named.services.contains_key("recorder"));
+        for (bad, key) in [
+            ("keep-gb = 0", "record.keep-gb"),
+            ("file-mb = 0", "record.file-mb"),
+            ("compression = \"brotli\"", "record.compression"),
+            ("services = [\"sandcell/robot/command\"]", "record.services"),
+        ] {
+            let error = check(&format!("{}\n[record]\n{bad}\n", minimal())).unwrap_err();
+            assert!(error.contains(key), "{bad}: {error}");
+        }
     }
 
     #[test]

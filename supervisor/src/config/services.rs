@@ -19,6 +19,7 @@ pub const BUILTINS: &[&str] = &[
     "scanner-ros2",
     "modbus",
     "gateway",
+    "recorder",
 ];
 
 /// The roles the job needs a service for.
