@@ -17,6 +17,7 @@ use sandcell_ipc::testing::TestDomain;
 fn the_planner_process_orders_the_faces_and_publishes_the_segments_of_one() {
     let domain = TestDomain::new("planner");
     let mut planner = spawn(&domain, "planner", &["service", "planner"]);
+    let last_segment_id;
     {
         let node = create_node("test-supervisor", domain.domain()).unwrap();
         let mut models = OBJECT_MODEL.sender(&node).unwrap();
@@ -61,6 +62,7 @@ fn the_planner_process_orders_the_faces_and_publishes_the_segments_of_one() {
         let reply = call(5, PlannerOp::Segments, 5, first as i32, inspect);
         assert!(reply.status.is_ok(), "{:?}", reply.status);
         assert_eq!(reply.segment_count, 4);
+        last_segment_id = reply.first_segment_id + 3;
         let mut kinds = Vec::new();
         let mut last_q = inspect;
         for k in 0..4 {
@@ -141,5 +143,33 @@ fn the_planner_process_orders_the_faces_and_publishes_the_segments_of_one() {
     // SAFETY: plain syscall on the child this test started.
     assert_eq!(unsafe { libc::kill(planner.pid() as libc::pid_t, libc::SIGTERM) }, 0);
     planner.wait_success(Duration::from_secs(10));
+
+    // A planner started again counts its segments on from beyond the last one's: the controller
+    // keeps the segments it got, and must never run an old one for a new one of the same id.
+    let mut again = spawn(&domain, "planner", &["service", "planner"]);
+    {
+        let node = create_node("test-supervisor", domain.domain()).unwrap();
+        let mut models = OBJECT_MODEL.sender(&node).unwrap();
+        let client = PLANNER_COMMAND.client(&node).unwrap();
+        let start = sandcell_cell::CellGeometry::default().scan_views(sandcell_cell::SCAN_TURNS)[0];
+        let call = |request_id: u64, op: PlannerOp, face_id: i32| {
+            let request =
+                PlannerRequest { request_id, model_id: 5, q_start: start, op: op.code(), face_id };
+            client.call(request, Duration::from_secs(120)).expect("planner reply")
+        };
+        models.send(watch_box_model(5)).unwrap();
+        let plan: PlannerReply = once_model_received(|| call(1, PlannerOp::Plan, -1));
+        assert!(plan.status.is_ok(), "{:?}", plan.status);
+        let to_station = call(2, PlannerOp::ToScanStation, plan.order[0] as i32);
+        assert!(to_station.status.is_ok(), "{:?}", to_station.status);
+        assert!(
+            to_station.first_segment_id > last_segment_id,
+            "segment {} of the new planner, {last_segment_id} of the last",
+            to_station.first_segment_id
+        );
+    }
+    // SAFETY: plain syscall on the child this test started.
+    assert_eq!(unsafe { libc::kill(again.pid() as libc::pid_t, libc::SIGTERM) }, 0);
+    again.wait_success(Duration::from_secs(10));
     assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
 }

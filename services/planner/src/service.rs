@@ -59,7 +59,11 @@ pub fn run(args: PlannerArgs) -> anyhow::Result<()> {
     let mut trajectories = TRAJECTORY.sender(&rt.node)?;
     let mut kept: Vec<ObjectModel> = Vec::new();
     let mut current: Option<Current> = None;
-    let (mut next_plan_id, mut next_segment_id) = (1u64, 1u64);
+    // Ids of this planner's life, apart from any earlier planner's: the controller keeps the
+    // segments it received and copies new ones on a thread of its own, so a restarted planner
+    // counting from 1 again could have the controller run an old segment of the same id.
+    let first_id = first_id();
+    let (mut next_plan_id, mut next_segment_id) = (first_id, first_id);
     rt.heartbeat.set_state(ServiceState::Ready);
     rt.heartbeat.beat(rt.clock.now_ns())?;
     while !rt.shutdown_requested() {
@@ -375,4 +379,15 @@ fn header(
         target_face: segment.face_id.map_or(-1, |id| id as i32),
         ..TrajectoryHeader::default()
     }
+}
+
+/// The first plan and segment id of a planner started now: its start in ms since the Unix epoch
+/// times 1,000, so that a planner started again (at least a millisecond later) counts on from
+/// beyond every id an earlier one published unless it published more than a thousand a
+/// millisecond.
+fn first_id() -> u64 {
+    let ms = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64);
+    ms.saturating_mul(1000).max(1)
 }
