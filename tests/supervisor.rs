@@ -51,7 +51,7 @@ fn a_batch_survives_operator_commands_and_a_killed_supervisor_and_every_face_pas
     let state = control::cell_state(domain.domain(), Duration::from_secs(5)).unwrap();
     let pids: BTreeMap<String, u32> =
         state.services().iter().map(|s| (s.name.as_str().to_owned(), s.pid)).collect();
-    assert_eq!(pids.len(), 5, "{pids:?}");
+    assert_eq!(pids.len(), 6, "the quick cell's five and the recorder: {pids:?}");
     assert!(pids.values().all(|p| *p != 0 && alive(*p)), "{pids:?}");
     // SAFETY: plain syscall on the process this test started.
     assert_eq!(unsafe { libc::kill(supervisor.pid() as libc::pid_t, libc::SIGKILL) }, 0);

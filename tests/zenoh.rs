@@ -115,7 +115,10 @@ fn recorded(file: &Path, service: &str) -> BTreeMap<u64, Value> {
     for message in mcap::MessageStream::new(&bytes).unwrap() {
         let message = message.unwrap();
         if message.channel.topic == format!("{service}/raw") {
+            // As text and back, as the other side's values come: serde_json's float parsing
+            // may differ from the value in the last bit, the same way on both sides.
             let value = sandcell_cellscope::recording::view_of(service, &message.data).unwrap();
+            let value: Value = serde_json::from_str(&value.to_string()).unwrap();
             raw.insert(at(&value), value);
         } else if message.channel.topic == service && message.channel.message_encoding == "json" {
             let value: Value = serde_json::from_slice(&message.data).unwrap();

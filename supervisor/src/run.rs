@@ -246,6 +246,8 @@ fn process_specs(
         record.keep_gb.to_string(),
         "--file-mb".to_owned(),
         record.file_mb.to_string(),
+        "--reserve-mb".to_owned(),
+        record.reserve_mb.to_string(),
         "--compression".to_owned(),
         record.compression.clone(),
     ];

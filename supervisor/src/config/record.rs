@@ -20,6 +20,8 @@ pub struct RecordConfig {
     pub keep_gb: f64,
     /// Start a new file when one reaches this many MB.
     pub file_mb: u64,
+    /// Write nothing while the disk has less than this many MB free (the journal's space).
+    pub reserve_mb: u64,
     /// zstd, lz4 or none.
     pub compression: String,
     /// Only these services (default: every topic of the cell).
@@ -33,6 +35,7 @@ impl Default for RecordConfig {
             folder: PathBuf::from("recordings"),
             keep_gb: 20.0,
             file_mb: 2048,
+            reserve_mb: 1024,
             compression: "zstd".to_owned(),
             services: Vec::new(),
         }

@@ -4,6 +4,11 @@
 //! never touches a file already written). The oldest files go when the folder holds more than
 //! its limit. Each file's `sandcell` metadata names the batch as the journal does (its start),
 //! the object, the part and the cell.
+//!
+//! The journal's disk comes first: below `--reserve-mb` of free space (and after a write that
+//! failed) the recorder holds, takes and drops the samples, says why in its heartbeat (the cell
+//! state shows it degraded), and records again into a new part once there is space. Nothing
+//! the recorder cannot write ever stops it or the batch.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -19,6 +24,10 @@ use crate::recording::{Compression, Drain, Entry, RecordingFile, Taken};
 
 /// How often the size of the open file and the folder are looked at.
 const SIZE_CHECK: Duration = Duration::from_secs(1);
+/// Free space above the reserve before a held recorder writes again.
+const RESERVE_MARGIN: u64 = 64 << 20;
+/// The shortest hold after a write failed.
+const RETRY_AFTER: Duration = Duration::from_secs(5);
 /// Samples kept in memory before the batch is known (the cell's first state): at most this many
 /// bytes, the oldest dropped beyond.
 const PENDING_LIMIT: usize = 256 << 20;
@@ -38,6 +47,10 @@ pub struct RecorderArgs {
     /// Start a new file when one reaches this many MB.
     #[arg(long, default_value_t = 2048)]
     pub file_mb: u64,
+    /// Hold (write nothing) while the folder's disk has less than this many MB free: the
+    /// journal and the logs share it.
+    #[arg(long, default_value_t = 1024)]
+    pub reserve_mb: u64,
     /// How chunks are compressed.
     #[arg(long, value_enum, default_value_t = Compression::Zstd)]
     pub compression: Compression,
@@ -82,13 +95,14 @@ pub fn run(args: RecorderArgs) -> anyhow::Result<()> {
             recorder.cell_state(
                 JobState::from_code(state.state) != Some(JobState::Idle),
                 state.object_index + 1,
-            )?;
+            );
         }
         if let Some(batch) = drain.next(Duration::from_millis(20)) {
-            recorder.take(batch)?;
+            recorder.take(batch);
         }
-        recorder.check_size()?;
+        recorder.look();
         if beat.elapsed() >= Duration::from_millis(50) {
+            rt.heartbeat.set_fault(recorder.held.as_ref().map(|(why, _)| why.as_str()));
             let missing = drain.missing();
             if missing > reported_missing {
                 rt.heartbeat.record_missed(missing - reported_missing);
@@ -101,9 +115,9 @@ pub fn run(args: RecorderArgs) -> anyhow::Result<()> {
     }
     let taken = drain.stop()?;
     for batch in drain.remaining() {
-        recorder.take(batch)?;
+        recorder.take(batch);
     }
-    recorder.finish(&taken)?;
+    recorder.finish(&taken);
     rt.stop();
     Ok(())
 }
@@ -115,7 +129,12 @@ struct Recorder {
     compression: Compression,
     keep_bytes: u64,
     file_bytes: u64,
+    reserve_bytes: u64,
     domain: String,
+    /// Why nothing is written now, and since when.
+    held: Option<(String, Instant)>,
+    /// Samples taken and not written (held).
+    unrecorded: u64,
     /// The object the cell works on; `None` until the cell's job has begun.
     object: Option<u32>,
     open: Option<(FileKey, RecordingFile)>,
@@ -132,7 +151,10 @@ impl Recorder {
             compression: args.compression,
             keep_bytes: (args.keep_gb * 1e9) as u64,
             file_bytes: args.file_mb * 1_000_000,
+            reserve_bytes: args.reserve_mb * 1_000_000,
             domain: domain.to_owned(),
+            held: None,
+            unrecorded: 0,
             object: None,
             open: None,
             pending: Vec::new(),
@@ -142,20 +164,19 @@ impl Recorder {
     }
 
     /// The cell's state: once its job runs, samples go to the object's file.
-    fn cell_state(&mut self, running: bool, object: u32) -> anyhow::Result<()> {
+    fn cell_state(&mut self, running: bool, object: u32) {
         if !running && self.object.is_none() {
-            return Ok(());
+            return;
         }
         if self.object != Some(object) {
             self.object = Some(object);
             if self.open.as_ref().is_some_and(|(key, _)| key.object != object) {
-                self.close()?;
+                self.close();
             }
         }
-        Ok(())
     }
 
-    fn take(&mut self, batch: Vec<Entry>) -> anyhow::Result<()> {
+    fn take(&mut self, batch: Vec<Entry>) {
         let Some(object) = self.object else {
             for entry in batch {
                 self.pending_bytes += entry.raw_len();
@@ -165,17 +186,50 @@ impl Recorder {
                 let dropped = self.pending.remove(0);
                 self.pending_bytes -= dropped.raw_len();
             }
-            return Ok(());
+            return;
         };
-        if self.open.is_none() {
-            self.open_file(object)?;
-        }
-        let (_, file) = self.open.as_mut().expect("opened above");
-        for entry in std::mem::take(&mut self.pending).iter().chain(&batch) {
-            file.write(entry)?;
-        }
+        let pending = std::mem::take(&mut self.pending);
         self.pending_bytes = 0;
-        Ok(())
+        if self.held.is_none() && self.open.is_none() {
+            if let Some(why) = self.short_of_space() {
+                self.hold(why);
+            } else if let Err(error) = self.open_file(object) {
+                self.hold(format!("{error:#}"));
+            }
+        }
+        let Some((_, file)) = self.open.as_mut() else {
+            self.unrecorded += (pending.len() + batch.len()) as u64;
+            return;
+        };
+        for entry in pending.iter().chain(&batch) {
+            if let Err(error) = file.write(entry) {
+                // The file stays readable up to its last complete chunk.
+                let why = format!("cannot write {}: {error:#}", file.path().display());
+                self.open = None;
+                self.hold(why);
+                return;
+            }
+        }
+    }
+
+    /// Why nothing may be written now: the disk is short of the reserve.
+    fn short_of_space(&self) -> Option<String> {
+        let free = free_bytes(&self.folder)?;
+        (free < self.reserve_bytes).then(|| {
+            format!(
+                "{} MB free on the disk of {}, less than the {} MB kept for the journal \
+                 (record.reserve-mb): free space to record again",
+                free / 1_000_000,
+                self.folder.display(),
+                self.reserve_bytes / 1_000_000
+            )
+        })
+    }
+
+    /// Writes nothing until [`Recorder::look`] finds space again.
+    fn hold(&mut self, why: String) {
+        tracing::warn!(%why, "recording held");
+        self.held = Some((why, Instant::now()));
     }
 
     fn open_file(&mut self, object: u32) -> anyhow::Result<()> {
@@ -203,30 +257,54 @@ impl Recorder {
         Ok(())
     }
 
-    /// Starts the next part when the open file has reached its limit.
-    fn check_size(&mut self) -> anyhow::Result<()> {
+    /// Once a second: holds when the disk is short of the reserve, records again when there is
+    /// space, starts the next part when the open file has reached its limit.
+    fn look(&mut self) {
         if self.last_size_check.elapsed() < SIZE_CHECK {
-            return Ok(());
+            return;
         }
         self.last_size_check = Instant::now();
+        if let Some((_, since)) = &self.held {
+            let free = free_bytes(&self.folder);
+            if since.elapsed() >= RETRY_AFTER
+                && free.is_none_or(|f| f >= self.reserve_bytes + RESERVE_MARGIN)
+            {
+                tracing::info!(unrecorded = self.unrecorded, "recording again");
+                self.held = None;
+            }
+            return;
+        }
+        if let Some(why) = self.short_of_space() {
+            self.close();
+            self.hold(why);
+            return;
+        }
         if let Some((key, file)) = &self.open
             && file.bytes_on_disk() >= self.file_bytes
         {
             let object = key.object;
-            self.close()?;
-            self.open_file(object)?;
+            self.close();
+            if let Err(error) = self.open_file(object) {
+                self.hold(format!("{error:#}"));
+            }
         }
-        Ok(())
     }
 
-    fn close(&mut self) -> anyhow::Result<()> {
+    fn close(&mut self) {
         if let Some((_, file)) = self.open.take() {
             let path = file.path().to_owned();
-            let written = file.finish()?;
-            let samples: u64 = written.values().map(|w| w.samples).sum();
-            tracing::info!(file = %path.display(), samples, "recording finished");
+            match file.finish() {
+                Ok(written) => {
+                    let samples: u64 = written.values().map(|w| w.samples).sum();
+                    tracing::info!(file = %path.display(), samples, "recording finished");
+                }
+                Err(error) => tracing::warn!(
+                    file = %path.display(),
+                    error = format!("{error:#}"),
+                    "recording not finished: readable up to its last complete chunk"
+                ),
+            }
         }
-        Ok(())
     }
 
     /// Removes the oldest recordings until the folder holds at most `keep_bytes`; never the
@@ -260,21 +338,36 @@ impl Recorder {
         Ok(())
     }
 
-    fn finish(&mut self, taken: &BTreeMap<&'static str, Taken>) -> anyhow::Result<()> {
+    fn finish(&mut self, taken: &BTreeMap<&'static str, Taken>) {
         if self.open.is_none() && !self.pending.is_empty() {
             // The job never began: what there is goes to a file of its own.
             self.object = Some(0);
-            self.take(Vec::new())?;
+            self.take(Vec::new());
         }
-        self.close()?;
+        self.close();
         for (service, t) in taken {
             tracing::info!(service, samples = t.samples, missing = t.missing, "taken");
+        }
+        if self.unrecorded > 0 {
+            tracing::warn!(
+                samples = self.unrecorded,
+                "taken while recording was held, not written"
+            );
         }
         if let Some(cpu_s) = cpu_seconds() {
             tracing::info!(cpu_s, "recorder CPU time (user and system, every thread)");
         }
-        Ok(())
     }
+}
+
+/// Bytes free to this user on the disk of `folder`; `None` if it cannot be told.
+fn free_bytes(folder: &Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt as _;
+    let path = std::ffi::CString::new(folder.as_os_str().as_bytes()).ok()?;
+    // SAFETY: `path` is a valid C string; statvfs writes only into `stat`.
+    let mut stat: libc::statvfs = unsafe { std::mem::zeroed() };
+    (unsafe { libc::statvfs(path.as_ptr(), &mut stat) } == 0)
+        .then(|| stat.f_bavail as u64 * stat.f_frsize as u64)
 }
 
 /// The CPU time of this process, every thread, user and system, s (`/proc/self/stat`, in
@@ -342,6 +435,7 @@ mod tests {
             journal: dir.join("journal.jsonl"),
             keep_gb: 1.5e-6,
             file_mb: 1,
+            reserve_mb: 0,
             compression: Compression::Zstd,
             services: Vec::new(),
         };
@@ -354,7 +448,7 @@ mod tests {
         }
         // 3,000 bytes of recordings and a new one, 1,500 allowed: a.mcap and b.mcap go, the
         // other files of the folder stay.
-        recorder.cell_state(true, 1).unwrap();
+        recorder.cell_state(true, 1);
         recorder.open_file(1).unwrap();
         let mut left: Vec<String> = std::fs::read_dir(&dir)
             .unwrap()
@@ -362,14 +456,40 @@ mod tests {
             .collect();
         left.sort();
         assert_eq!(left.len(), 3, "{left:?}");
-        assert_eq!(&left[..2], ["c.mcap", "notes.txt"], "{left:?}");
-        assert!(left[2].ends_with("-object1-1.mcap"), "{left:?}");
+        assert!(left.contains(&"c.mcap".to_owned()) && left.contains(&"notes.txt".to_owned()));
+        assert!(left.iter().any(|f| f.ends_with("-object1-1.mcap")), "{left:?}");
         // A second recorder's file for the same object is the next part.
-        recorder.close().unwrap();
+        recorder.close();
         recorder.open_file(1).unwrap();
         let (_, file) = recorder.open.as_ref().unwrap();
         assert!(file.path().display().to_string().ends_with("-object1-2.mcap"));
-        recorder.close().unwrap();
+        recorder.close();
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_disk_short_of_the_reserve_holds_the_recording_and_says_why() {
+        let dir = std::env::temp_dir().join(format!("sandcell-reserve-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let args = RecorderArgs {
+            folder: dir.clone(),
+            journal: dir.join("journal.jsonl"),
+            keep_gb: 1.0,
+            file_mb: 100,
+            reserve_mb: u64::MAX / 2_000_000,
+            compression: Compression::Zstd,
+            services: Vec::new(),
+        };
+        let mut recorder = Recorder::new(&args, "test");
+        recorder.cell_state(true, 1);
+        recorder.open_file(1).unwrap();
+        recorder.last_size_check = Instant::now() - SIZE_CHECK;
+        recorder.look();
+        let (why, _) = recorder.held.as_ref().expect("held");
+        assert!(why.contains("record.reserve-mb") && why.contains("MB free"), "{why}");
+        assert!(recorder.open.is_none(), "the open file finished");
+        recorder.take(Vec::new());
+        assert!(recorder.open.is_none(), "no new file while held");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
