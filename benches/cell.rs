@@ -2,7 +2,8 @@
 //! cell time per object in lockstep and in real time, idle and with both cores busy with other
 //! work (`stress-ng --cpu 2`), the control ticks missed by the controller and the simulator, the
 //! contact force and its error, the safe stops, and the peak memory of the whole process set
-//! (the sum of every process's proportional set size, so shared memory counts once).
+//! (the sum of every process's proportional set size, so shared memory counts once), and the size
+//! of the batch's recordings (the supervisor records every batch, as a user's run does).
 //!
 //! `cargo bench --bench cell`: the default cell (three watch boxes, 45 s per face) in lockstep,
 //! and the quick cell's watch box in real time, idle and loaded. `-- --smoke`: the quick cell in
@@ -13,10 +14,9 @@ mod common;
 #[path = "summary.rs"]
 mod summary;
 
-use common::stress_ng;
+use common::{config_copy, stress_ng};
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -57,31 +57,8 @@ struct Outcome {
     ticks: BTreeMap<String, (u64, u64, f64)>,
     peak_pss_mib: f64,
     wall_s: f64,
-}
-
-/// The cell config `cells/NAME` with its paths made absolute, its state in `state` and its
-/// domain `domain`.
-fn config_copy(name: &str, dir: &Path, domain: &str) -> PathBuf {
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let text = std::fs::read_to_string(repo.join("cells").join(name)).expect("cell config");
-    let text: String = text
-        .replace("\"../", &format!("\"{}/", repo.display()))
-        .replace("\"quick/", &format!("\"{}/cells/quick/", repo.display()))
-        .lines()
-        .map(|line| {
-            if line.starts_with("state-dir") {
-                format!("state-dir = {:?}", dir.join("state"))
-            } else if line.starts_with("domain") {
-                format!("domain = {domain:?}")
-            } else {
-                line.to_owned()
-            }
-        })
-        .collect::<Vec<_>>()
-        .join("\n");
-    let path = dir.join("cell.toml");
-    std::fs::write(&path, text).expect("config copy");
-    path
+    /// The batch's recordings (the supervisor records every batch), bytes.
+    recorded_bytes: u64,
 }
 
 /// The processes whose parent is `pid`, and `pid`.
@@ -111,10 +88,10 @@ fn pss_kib(pid: u32) -> u64 {
 
 fn run(spec: &Run) -> Option<Outcome> {
     let domain = TestDomain::new(spec.label);
+    let load = if spec.loaded { Some(stress_ng()?) } else { None };
     let dir = std::env::temp_dir().join(format!("sandcell-bench-{}", domain.name()));
     std::fs::create_dir_all(&dir).expect("bench folder");
     let config = config_copy(spec.config, &dir, domain.name());
-    let load = if spec.loaded { Some(stress_ng()?) } else { None };
     let mut command = Command::new(env!("CARGO_BIN_EXE_sandcell"));
     command.arg("run").arg("--config").arg(&config).arg("--new-batch");
     if spec.realtime {
@@ -186,6 +163,12 @@ fn run(spec: &Run) -> Option<Outcome> {
             _ => {}
         }
     }
+    outcome.recorded_bytes = std::fs::read_dir(dir.join("state/recordings"))
+        .into_iter()
+        .flatten()
+        .filter_map(|e| e.ok()?.metadata().ok())
+        .map(|m| m.len())
+        .sum();
     if !(status.success() || interrupted) {
         let errors = std::fs::read_to_string(dir.join("run.err")).unwrap_or_default();
         let tail: Vec<&str> = errors.lines().rev().take(5).collect();
@@ -251,12 +234,13 @@ fn main() {
         "| run | objects done | faces passed / inspections | cell s per object | wall s per object \
          | contact force N (mean) | force RMS error N (mean) | safe stops | host stalls | slips (ms) \
          | controller ticks missed \
-         | simulator ticks missed | longest tick µs (controller) | peak memory MiB (PSS) | wall s |"
+         | simulator ticks missed | longest tick µs (controller) | peak memory MiB (PSS) | wall s \
+         | recorded MB |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for spec in &runs {
         let Some(o) = run(spec) else {
-            println!("| {} | not run: stress-ng missing | | | | | | | | | | | | | |", spec.label);
+            println!("| {} | not run: stress-ng missing | | | | | | | | | | | | | | |", spec.label);
             continue;
         };
         let per_object = |f: fn(&(f64, f64)) -> f64| {
@@ -275,7 +259,7 @@ fn main() {
         };
         let longest = o.ticks.get("controller").map_or("n/a".to_owned(), |t| format!("{:.0}", t.2));
         println!(
-            "| {} | {}{} | {} / {} | {cell} | {wall} | {force} | {rms} | {} | {} | {} ({:.0}) | {} | {} | {longest} | {:.0} | {:.0} |",
+            "| {} | {}{} | {} / {} | {cell} | {wall} | {force} | {rms} | {} | {} | {} ({:.0}) | {} | {} | {longest} | {:.0} | {:.0} | {:.0} |",
             spec.label,
             o.objects.len(),
             if o.finished { "" } else { " (not finished)" },
@@ -288,7 +272,8 @@ fn main() {
             ticks("controller"),
             ticks("sim"),
             o.peak_pss_mib,
-            o.wall_s
+            o.wall_s,
+            o.recorded_bytes as f64 / 1e6
         );
         let area = format!("batch, {}", spec.label);
         if !o.objects.is_empty() {

@@ -3,6 +3,7 @@
 
 #![allow(dead_code)]
 
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
 /// p50, p99 and the maximum of `ns`, in µs (zeros for no samples).
@@ -46,4 +47,29 @@ pub fn stress_ng() -> Option<Proc> {
             None
         }
     }
+}
+
+/// The cell config `cells/NAME` with its paths made absolute, its state in `state` and its
+/// domain `domain`.
+pub fn config_copy(name: &str, dir: &Path, domain: &str) -> PathBuf {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(repo.join("cells").join(name)).expect("cell config");
+    let text: String = text
+        .replace("\"../", &format!("\"{}/", repo.display()))
+        .replace("\"quick/", &format!("\"{}/cells/quick/", repo.display()))
+        .lines()
+        .map(|line| {
+            if line.starts_with("state-dir") {
+                format!("state-dir = {:?}", dir.join("state"))
+            } else if line.starts_with("domain") {
+                format!("domain = {domain:?}")
+            } else {
+                line.to_owned()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let path = dir.join("cell.toml");
+    std::fs::write(&path, text).expect("config copy");
+    path
 }

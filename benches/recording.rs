@@ -15,6 +15,8 @@
 //!
 //! `cargo bench --bench recording`: two runs of each; `-- --smoke`: one lockstep run of each.
 
+#[path = "common.rs"]
+mod common;
 #[path = "summary.rs"]
 mod summary;
 
@@ -45,35 +47,12 @@ struct Outcome {
     slips: u64,
 }
 
-fn config_copy(dir: &Path, domain: &str) -> PathBuf {
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let text = std::fs::read_to_string(repo.join("cells/quick.toml")).expect("quick cell");
-    let text: String = text
-        .replace("\"../", &format!("\"{}/", repo.display()))
-        .replace("\"quick/", &format!("\"{}/cells/quick/", repo.display()))
-        .lines()
-        .map(|line| {
-            if line.starts_with("state-dir") {
-                format!("state-dir = {:?}", dir.join("state"))
-            } else if line.starts_with("domain") {
-                format!("domain = {domain:?}")
-            } else {
-                line.to_owned()
-            }
-        })
-        .collect::<Vec<_>>()
-        .join("\n");
-    let path = dir.join("cell.toml");
-    std::fs::write(&path, text).expect("config copy");
-    path
-}
-
 /// A batch of the quick cell: in lockstep to its end, or `realtime` for that long.
 fn run(dir: &Path, record: bool, realtime: Option<std::time::Duration>) -> Outcome {
     let domain = TestDomain::new(if record { "recon" } else { "recoff" });
     let _ = std::fs::remove_dir_all(dir);
     std::fs::create_dir_all(dir).expect("bench folder");
-    let config = config_copy(dir, domain.name());
+    let config = common::config_copy("quick.toml", dir, domain.name());
     let mut command = Command::new(env!("CARGO_BIN_EXE_sandcell"));
     command.arg("run").arg("--config").arg(&config).arg("--new-batch");
     if !record {
@@ -387,5 +366,72 @@ fn main() {
             uncompressed as f64 / 1e6 / seconds
         );
     }
+    println!("\n### What lossless compression could reach on the 1 kHz streams\n");
+    println!(
+        "zstd level 3 on blocks of 5,000 samples of one stream: as they are, and split into byte \
+         columns after XOR with the previous sample (each 8-byte word), the best transform tried.\n"
+    );
+    println!(
+        "| channel | samples | kB per cell s, as they are | kB per cell s, byte columns + XOR |"
+    );
+    println!("|---|---:|---:|---:|");
+    let (mut plain_total, mut columns_total) = (0usize, 0usize);
+    for (topic, messages) in &by_channel {
+        let Some(service) = topic.strip_suffix("/raw") else { continue };
+        let size = messages.first().map_or(0, |m| m.data.len());
+        if !STREAMS.contains(&service) || size % 8 != 0 {
+            continue;
+        }
+        let (plain, columns) = lossless_floor(messages, size);
+        plain_total += plain;
+        columns_total += columns;
+        println!(
+            "| {topic} | {} | {:.0} | {:.0} |",
+            messages.len(),
+            plain as f64 / 1e3 / cell_s,
+            columns as f64 / 1e3 / cell_s
+        );
+    }
+    println!(
+        "| the four streams | | {:.0} | {:.0} |",
+        plain_total as f64 / 1e3 / cell_s,
+        columns_total as f64 / 1e3 / cell_s
+    );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The 1 kHz streams.
+const STREAMS: &[&str] = &[
+    "sandcell/robot/joint_state",
+    "sandcell/robot/joint_command",
+    "sandcell/sensor/wrench",
+    "sandcell/controller/status",
+];
+
+/// Bytes after zstd 3 of `messages` (each `size` bytes) in blocks of 5,000: as they are, and as
+/// byte columns of each sample XOR-ed with the one before.
+fn lossless_floor(messages: &[&mcap::Message<'_>], size: usize) -> (usize, usize) {
+    let (mut plain, mut columns) = (0, 0);
+    for block in messages.chunks(5000) {
+        let rows: Vec<&[u8]> =
+            block.iter().map(|m| &m.data[..]).filter(|d| d.len() == size).collect();
+        let joined: Vec<u8> = rows.concat();
+        plain += zstd::bulk::compress(&joined, 3).expect("zstd").len();
+        let mut transposed = vec![0u8; joined.len()];
+        for (r, row) in rows.iter().enumerate() {
+            for word in 0..size / 8 {
+                let at = word * 8;
+                let mut value = u64::from_le_bytes(row[at..at + 8].try_into().expect("8 bytes"));
+                if r > 0 {
+                    value ^=
+                        u64::from_le_bytes(rows[r - 1][at..at + 8].try_into().expect("8 bytes"));
+                }
+                for (b, byte) in value.to_le_bytes().iter().enumerate() {
+                    transposed[(at + b) * rows.len() + r] = *byte;
+                }
+            }
+        }
+        columns += zstd::bulk::compress(&transposed, 3).expect("zstd").len();
+    }
+    (plain, columns)
 }
