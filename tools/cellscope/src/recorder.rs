@@ -253,7 +253,9 @@ impl Recorder {
         let file = RecordingFile::create(&path, self.compression, &metadata)?;
         tracing::info!(file = %path.display(), "recording to");
         self.open = Some((key, file));
-        self.retain()?;
+        if let Err(error) = self.retain() {
+            tracing::warn!(error = format!("{error:#}"), "old recordings not removed");
+        }
         Ok(())
     }
 
