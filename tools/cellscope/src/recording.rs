@@ -47,8 +47,8 @@ const STREAM_BUFFER: usize = 8192;
 /// How long the drain sleeps between rounds: a sixth of a stream buffer at 48×, and few enough
 /// wake-ups not to disturb a lockstep cell's spinning hand-off.
 const DRAIN_PERIOD: Duration = Duration::from_millis(10);
-/// zstd's level: 1 writes the cell's samples 7 % larger than level 3 in 60 % of the time
-/// (docs/benchmarks.md, Recording a batch); the CPU is the 1 kHz loop's.
+/// zstd's level: 1 writes the cell's samples 6–7 % larger than level 3 in two thirds of the
+/// time (docs/benchmarks.md, Recording a batch); on a busy cell PC that CPU is the 1 kHz loop's.
 const ZSTD_LEVEL: u32 = 1;
 
 /// How chunks are compressed.
