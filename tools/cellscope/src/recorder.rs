@@ -420,6 +420,24 @@ fn utc_stamp(unix_s: i64) -> String {
 mod tests {
     use super::*;
 
+    /// A test's folder, removed when the test ends, also when it fails.
+    struct Folder(PathBuf);
+
+    impl Folder {
+        fn new(tag: &str) -> Self {
+            let dir = std::env::temp_dir().join(format!("sandcell-{tag}-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&dir);
+            std::fs::create_dir_all(&dir).unwrap();
+            Self(dir)
+        }
+    }
+
+    impl Drop for Folder {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
     #[test]
     fn batch_stamps_are_utc() {
         assert_eq!(utc_stamp(0), "19700101T000000Z");
@@ -429,9 +447,8 @@ mod tests {
 
     #[test]
     fn the_oldest_recordings_go_beyond_the_folder_limit_and_never_the_open_one() {
-        let dir = std::env::temp_dir().join(format!("sandcell-retain-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let folder = Folder::new("retain");
+        let dir = folder.0.clone();
         let args = RecorderArgs {
             folder: dir.clone(),
             journal: dir.join("journal.jsonl"),
@@ -466,13 +483,12 @@ mod tests {
         let (_, file) = recorder.open.as_ref().unwrap();
         assert!(file.path().display().to_string().ends_with("-object1-2.mcap"));
         recorder.close();
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn a_disk_short_of_the_reserve_holds_the_recording_and_says_why() {
-        let dir = std::env::temp_dir().join(format!("sandcell-reserve-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let folder = Folder::new("reserve");
+        let dir = folder.0.clone();
         let args = RecorderArgs {
             folder: dir.clone(),
             journal: dir.join("journal.jsonl"),
@@ -492,13 +508,12 @@ mod tests {
         assert!(recorder.open.is_none(), "the open file finished");
         recorder.take(Vec::new());
         assert!(recorder.open.is_none(), "no new file while held");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn the_batch_is_the_journals_last_batch_started() {
-        let dir = std::env::temp_dir().join(format!("sandcell-recorder-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let folder = Folder::new("recorder");
+        let dir = folder.0.clone();
         let journal = dir.join("journal.jsonl");
         std::fs::write(
             &journal,
@@ -507,6 +522,5 @@ mod tests {
         )
         .unwrap();
         assert_eq!(batch_of(&journal), ("20261224T042623Z".to_owned(), 1_798_086_383.6));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -747,10 +747,21 @@ mod tests {
     use sandcell_ipc::msg::{JointState, Stamp};
     use sandcell_ipc::services::{JOINT_STATE, SCANNER_CLOUD};
 
-    fn folder(tag: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("cellscope-{tag}-{}", std::process::id()));
+    /// A test's folder, removed when the test ends, also when it fails.
+    struct Folder(PathBuf);
+
+    impl Drop for Folder {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    fn folder(tag: &str) -> Folder {
+        let dir =
+            std::env::temp_dir().join(format!("sandcell-cellscope-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
-        dir
+        Folder(dir)
     }
 
     fn joint_state(seq: u64) -> Entry {
@@ -805,7 +816,8 @@ mod tests {
 
     #[test]
     fn every_sample_comes_back_byte_for_byte_in_every_compression() {
-        let dir = folder("roundtrip");
+        let folder = folder("roundtrip");
+        let dir = &folder.0;
         for compression in [Compression::Zstd, Compression::Lz4, Compression::None] {
             let path = dir.join(format!("{}.mcap", compression.name()));
             let mut file = RecordingFile::create(&path, compression, &BTreeMap::new()).unwrap();
@@ -840,12 +852,12 @@ mod tests {
             .map(|c| std::fs::metadata(dir.join(format!("{c}.mcap"))).unwrap().len())
             .collect();
         assert!(sizes[0] < sizes[2] && sizes[1] < sizes[2], "compressed smaller: {sizes:?}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn a_file_cut_short_is_read_up_to_its_last_complete_chunk() {
-        let dir = folder("cut");
+        let folder = folder("cut");
+        let dir = &folder.0;
         let path = dir.join("cut.mcap");
         let mut file = RecordingFile::create(&path, Compression::Zstd, &BTreeMap::new()).unwrap();
         // About 13 MiB of joint states: three whole chunks of 4 MiB and a part of one.
@@ -868,6 +880,5 @@ mod tests {
         assert!(samples.iter().enumerate().all(|(i, &seq)| seq as usize == i + 1));
         let error = read(&path, &bytes[..100]).unwrap_err().to_string();
         assert!(error.contains("cut.mcap") && error.contains("not a readable MCAP"), "{error}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
