@@ -40,12 +40,12 @@ pub fn record(
     let taken = recording::write_until(&mut drain, &mut file, |total| until.done(total))?;
     let path = file.path().display().to_string();
     let written = file.finish()?;
-    let total: u64 = written.values().map(|w| w.samples).sum();
+    let total: u64 = written.values().sum();
     let summary: Vec<Value> = written
         .iter()
-        .map(|(s, w)| {
+        .map(|(s, n)| {
             let missing = taken.get(s).map_or(0, |t| t.missing);
-            json!({ "service": s, "samples": w.samples, "missing": missing })
+            json!({ "service": s, "samples": n, "missing": missing })
         })
         .collect();
     let bytes = std::fs::metadata(output).map_or(0, |m| m.len());

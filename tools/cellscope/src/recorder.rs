@@ -59,14 +59,6 @@ pub struct RecorderArgs {
     pub services: Vec<String>,
 }
 
-/// What names a file: the batch, the object, the part.
-#[derive(Debug, Clone, PartialEq)]
-struct FileKey {
-    batch: String,
-    batch_unix_s: f64,
-    object: u32,
-}
-
 /// Runs the recorder until SIGTERM/SIGINT.
 pub fn run(args: RecorderArgs) -> anyhow::Result<()> {
     if !(args.keep_gb.is_finite() && args.keep_gb > 0.0) || args.file_mb == 0 {
@@ -137,7 +129,8 @@ struct Recorder {
     unrecorded: u64,
     /// The object the cell works on; `None` until the cell's job has begun.
     object: Option<u32>,
-    open: Option<(FileKey, RecordingFile)>,
+    /// The open file and the object it is of.
+    open: Option<(u32, RecordingFile)>,
     pending: Vec<Entry>,
     pending_bytes: usize,
     last_size_check: Instant,
@@ -170,7 +163,7 @@ impl Recorder {
         }
         if self.object != Some(object) {
             self.object = Some(object);
-            if self.open.as_ref().is_some_and(|(key, _)| key.object != object) {
+            if self.open.as_ref().is_some_and(|(of, _)| *of != object) {
                 self.close();
             }
         }
@@ -234,15 +227,14 @@ impl Recorder {
 
     fn open_file(&mut self, object: u32) -> anyhow::Result<()> {
         let (batch, batch_unix_s) = batch_of(&self.journal);
-        let key = FileKey { batch, batch_unix_s, object };
-        let stem = format!("{}-object{object}", key.batch);
+        let stem = format!("{batch}-object{object}");
         let part = (1..)
             .find(|part| !self.folder.join(format!("{stem}-{part}.mcap")).exists())
             .expect("a free part number");
         let path = self.folder.join(format!("{stem}-{part}.mcap"));
         let mut metadata = BTreeMap::new();
-        metadata.insert("batch".to_owned(), key.batch.clone());
-        metadata.insert("batch_started_unix_s".to_owned(), format!("{:.3}", key.batch_unix_s));
+        metadata.insert("batch".to_owned(), batch);
+        metadata.insert("batch_started_unix_s".to_owned(), format!("{batch_unix_s:.3}"));
         metadata.insert("object".to_owned(), object.to_string());
         metadata.insert("part".to_owned(), part.to_string());
         metadata.insert("domain".to_owned(), self.domain.clone());
@@ -252,7 +244,7 @@ impl Recorder {
         metadata.insert("compression".to_owned(), self.compression.name().to_owned());
         let file = RecordingFile::create(&path, self.compression, &metadata)?;
         tracing::info!(file = %path.display(), "recording to");
-        self.open = Some((key, file));
+        self.open = Some((object, file));
         if let Err(error) = self.retain() {
             tracing::warn!(error = format!("{error:#}"), "old recordings not removed");
         }
@@ -281,10 +273,10 @@ impl Recorder {
             self.hold(why);
             return;
         }
-        if let Some((key, file)) = &self.open
+        if let Some((object, file)) = &self.open
             && file.bytes_on_disk() >= self.file_bytes
         {
-            let object = key.object;
+            let object = *object;
             self.close();
             if let Err(error) = self.open_file(object) {
                 self.hold(format!("{error:#}"));
@@ -297,7 +289,7 @@ impl Recorder {
             let path = file.path().to_owned();
             match file.finish() {
                 Ok(written) => {
-                    let samples: u64 = written.values().map(|w| w.samples).sum();
+                    let samples: u64 = written.values().sum();
                     tracing::info!(file = %path.display(), samples, "recording finished");
                 }
                 Err(error) => tracing::warn!(
@@ -445,19 +437,23 @@ mod tests {
         assert_eq!(utc_stamp(951_782_400), "20000229T000000Z");
     }
 
+    fn args(dir: &Path, keep_gb: f64, reserve_mb: u64) -> RecorderArgs {
+        RecorderArgs {
+            folder: dir.to_owned(),
+            journal: dir.join("journal.jsonl"),
+            keep_gb,
+            file_mb: 100,
+            reserve_mb,
+            compression: Compression::Zstd,
+            services: Vec::new(),
+        }
+    }
+
     #[test]
     fn the_oldest_recordings_go_beyond_the_folder_limit_and_never_the_open_one() {
         let folder = Folder::new("retain");
         let dir = folder.0.clone();
-        let args = RecorderArgs {
-            folder: dir.clone(),
-            journal: dir.join("journal.jsonl"),
-            keep_gb: 1.5e-6,
-            file_mb: 1,
-            reserve_mb: 0,
-            compression: Compression::Zstd,
-            services: Vec::new(),
-        };
+        let args = args(&dir, 1.5e-6, 0);
         let mut recorder = Recorder::new(&args, "test");
         let old = std::time::SystemTime::now() - Duration::from_secs(3600);
         for (i, name) in ["a.mcap", "b.mcap", "c.mcap", "notes.txt"].iter().enumerate() {
@@ -489,15 +485,7 @@ mod tests {
     fn a_disk_short_of_the_reserve_holds_the_recording_and_says_why() {
         let folder = Folder::new("reserve");
         let dir = folder.0.clone();
-        let args = RecorderArgs {
-            folder: dir.clone(),
-            journal: dir.join("journal.jsonl"),
-            keep_gb: 1.0,
-            file_mb: 100,
-            reserve_mb: u64::MAX / 2_000_000,
-            compression: Compression::Zstd,
-            services: Vec::new(),
-        };
+        let args = args(&dir, 1.0, u64::MAX / 2_000_000);
         let mut recorder = Recorder::new(&args, "test");
         recorder.cell_state(true, 1);
         recorder.open_file(1).unwrap();

@@ -110,8 +110,6 @@ pub struct Entry {
     element_type: Option<&'static str>,
     /// The stamp's sequence number.
     pub seq: u64,
-    /// The stamp's cell time.
-    pub cell_time_ns: u64,
     publish_mono_ns: u64,
     received_mono_ns: u64,
     /// The sample's bytes (a slice message: u32 header length, header, elements).
@@ -286,7 +284,6 @@ fn source(node: &sandcell_ipc::port::CellNode, name: &str) -> anyhow::Result<Sou
                         wire_type,
                         element_type: None,
                         seq: stamp.seq,
-                        cell_time_ns: stamp.cell_time_ns,
                         publish_mono_ns: stamp.publish_mono_ns,
                         received_mono_ns: mono_now_ns(),
                         raw: value.as_bytes().to_vec(),
@@ -319,7 +316,6 @@ fn source(node: &sandcell_ipc::port::CellNode, name: &str) -> anyhow::Result<Sou
                         wire_type,
                         element_type: Some(element_type),
                         seq: stamp.seq,
-                        cell_time_ns: stamp.cell_time_ns,
                         publish_mono_ns: stamp.publish_mono_ns,
                         received_mono_ns: mono_now_ns(),
                         raw,
@@ -354,21 +350,13 @@ struct Channels {
     view: u16,
 }
 
-/// Per service and file: what was written.
-#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
-pub struct Written {
-    /// Samples.
-    pub samples: u64,
-    /// The first and last sequence number.
-    pub seq: Option<(u64, u64)>,
-}
-
 /// One recording file being written.
 pub struct RecordingFile {
     writer: mcap::Writer<BufWriter<std::fs::File>>,
     path: PathBuf,
     channels: BTreeMap<&'static str, Channels>,
-    written: BTreeMap<&'static str, Written>,
+    /// Samples written, per service.
+    written: BTreeMap<&'static str, u64>,
     /// Wall time = `wall0 + (mono − mono0)`.
     mono0: u64,
     wall0: u64,
@@ -381,8 +369,8 @@ impl std::fmt::Debug for RecordingFile {
 }
 
 impl RecordingFile {
-    /// Creates `path` (refusing to overwrite nothing: an existing file is replaced only by
-    /// `cellscope record -o`, which names it) with `metadata` as its `sandcell` metadata record.
+    /// Creates `path`, replacing a file there (the recorder picks a free name, `cellscope
+    /// record -o` the one it is given), with `metadata` as its `sandcell` metadata record.
     pub fn create(
         path: &Path,
         compression: Compression,
@@ -420,11 +408,6 @@ impl RecordingFile {
     /// The file.
     pub fn path(&self) -> &Path {
         &self.path
-    }
-
-    /// Per service, what this file holds.
-    pub fn written(&self) -> &BTreeMap<&'static str, Written> {
-        &self.written
     }
 
     fn channels_of(&mut self, entry: &Entry) -> anyhow::Result<Channels> {
@@ -519,12 +502,7 @@ impl RecordingFile {
             }
             (None, _) => {}
         }
-        let written = self.written.entry(entry.service).or_default();
-        written.samples += 1;
-        written.seq = Some(match written.seq {
-            Some((first, _)) => (first, entry.seq),
-            None => (entry.seq, entry.seq),
-        });
+        *self.written.entry(entry.service).or_default() += 1;
         Ok(())
     }
 
@@ -533,8 +511,8 @@ impl RecordingFile {
         std::fs::metadata(&self.path).map_or(0, |m| m.len())
     }
 
-    /// Writes the last chunk, the summary and the index.
-    pub fn finish(mut self) -> anyhow::Result<BTreeMap<&'static str, Written>> {
+    /// Writes the last chunk, the summary and the index; the samples written per service.
+    pub fn finish(mut self) -> anyhow::Result<BTreeMap<&'static str, u64>> {
         self.writer
             .finish()
             .with_context(|| format!("cannot finish the recording {}", self.path.display()))?;
@@ -778,7 +756,6 @@ mod tests {
             wire_type: JointState::wire_name(),
             element_type: None,
             seq,
-            cell_time_ns: state.stamp.cell_time_ns,
             publish_mono_ns: state.stamp.publish_mono_ns,
             received_mono_ns: mono_now_ns(),
             raw: state.as_bytes().to_vec(),
@@ -806,7 +783,6 @@ mod tests {
             wire_type: CloudHeader::wire_name(),
             element_type: Some(Point::wire_name()),
             seq,
-            cell_time_ns: 5,
             publish_mono_ns: 6,
             received_mono_ns: mono_now_ns(),
             raw,
