@@ -83,6 +83,17 @@ enum Command {
     /// IPC diagnostics: stream, receive and time samples through the cell's services.
     #[command(subcommand)]
     Probe(sandcell_probe::ProbeCommand),
+    /// Stand-ins for devices, to commission and drill a cell without them.
+    #[command(subcommand)]
+    Fake(FakeCommand),
+}
+
+#[derive(Debug, Subcommand)]
+enum FakeCommand {
+    /// A fake Net F/T: RDT over UDP at 1 kHz and its configuration page over HTTP, with the
+    /// misbehaviours of a real one on request (commands on stdin: drop, short, garbage,
+    /// status, silent, reboot, web off|on, stats, quit).
+    Netft(sandcell_netft::fake_program::FakeNetFtArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -285,6 +296,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Modbus(ModbusCommand::Read { config, device }) => modbus_read(&config, &device),
         Command::Router { listen } => sandcell_gateway::session::run_router(&listen),
         Command::Probe(command) => sandcell_probe::run(command),
+        Command::Fake(FakeCommand::Netft(args)) => sandcell_netft::fake_program::run(args),
     }
 }
 

@@ -457,8 +457,9 @@ fn killed_and_hung_drivers_are_restarted_and_their_streams_resume() {
                 "[devices.sensor]\nbackend = \"sim\"",
                 &format!(
                     "[devices.sensor]\nbackend = \"netft\"\nnetft = {{ address = \"{}\", bind = \
-                     \"127.0.0.1:0\" }}\n\n[services.sensor]\nbuiltin = \"netft\"",
-                    fake.addr()
+                     \"127.0.0.1:0\", http-port = {} }}\n\n[services.sensor]\nbuiltin = \"netft\"",
+                    fake.addr(),
+                    fake.http_addr().port()
                 ),
             )
             .replace(

@@ -1,7 +1,9 @@
 //! The Net F/T driver as a process against the fake Net F/T on loopback: scaling and the tool
 //! transform on 10,000 samples, bias, losses and junk counted exactly, status faults and
 //! silence reported at once, streaming re-established, the stream stopped on shutdown; a sensor
-//! one driver drives refused to a second driver and to a cell.
+//! one driver drives refused to a second driver and to a cell; the calibration read from the
+//! box's web server (its units converted, a config that differs named, the driver waiting while
+//! the page is not served); `sandcell fake netft` against Python's NetFT package (PyPI).
 
 mod common;
 
@@ -442,4 +444,200 @@ fn a_bad_driver_config_is_refused_with_the_key() {
     assert!(!output.status.success());
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(stderr.contains("counts-per-force") && stderr.contains("netft.toml"), "{stderr}");
+}
+
+/// The driver's config without counts: the calibration comes from the box's web server.
+fn self_describing_config(
+    dir: &std::path::Path,
+    fake: &FakeNetFt,
+    extra: &str,
+) -> std::path::PathBuf {
+    let path = dir.join("netft.toml");
+    let text = format!(
+        "address = \"{}\"\nbind = \"127.0.0.1:0\"\nhttp-port = {}\n{extra}",
+        fake.addr(),
+        fake.http_addr().port()
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn the_driver_scales_by_the_calibration_the_box_serves_and_names_a_config_that_differs() {
+    use sandcell_netft::calibration::{Calibration, ForceUnit, TorqueUnit};
+    // A box configured for lbf and lbf-in: 1,000,000 counts per lbf is 224,809 per N.
+    let calibration = Calibration {
+        counts_per_force: 1_000_000.0,
+        counts_per_torque: 500_000.0,
+        force_unit: ForceUnit::Lbf,
+        torque_unit: TorqueUnit::LbfIn,
+        serial: "FT-TEST-7".into(),
+        ..Calibration::default()
+    };
+    let any = "127.0.0.1:0".parse().unwrap();
+    let fake = FakeNetFt::start_with(any, any, 1000, calibration).unwrap();
+    fake.set_calibration(None);
+    let domain = TestDomain::new("ftcal");
+    let dir = std::env::temp_dir().join(format!("sandcell-{}", domain.name()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = self_describing_config(&dir, &fake, "");
+    let ports = Ports::open(&domain);
+    let mut driver =
+        spawn(&domain, "netft", &["service", "netft", "--config", config.to_str().unwrap()]);
+
+    // The web server off: the driver waits for the calibration, saying where it looked, and
+    // asks for no records.
+    let page = format!("http://{}/netftapi2.xml", fake.http_addr());
+    let waiting =
+        wait_heartbeat(&ports.beats, driver.pid(), Duration::from_secs(20), "waiting", |b| {
+            b.state() == Some(ServiceState::Degraded)
+        });
+    let why = waiting.fault.as_str();
+    assert!(why.contains("waiting for the sensor's calibration") && why.contains(&page), "{why}");
+    assert!(why.contains("counts-per-force and counts-per-torque"), "{why}");
+    assert_eq!(fake.stats().starts, 0, "no stream asked for without a calibration");
+
+    // Served again: read within its retry, then every sample scaled by the box's units.
+    fake.set_calibration(Some(Calibration {
+        counts_per_force: 1_000_000.0,
+        counts_per_torque: 500_000.0,
+        force_unit: ForceUnit::Lbf,
+        torque_unit: TorqueUnit::LbfIn,
+        serial: "FT-TEST-7".into(),
+        ..Calibration::default()
+    }));
+    wait_heartbeat(&ports.beats, driver.pid(), Duration::from_secs(20), "ready", |b| {
+        b.state() == Some(ServiceState::Ready)
+    });
+    assert!(fake.pages_served() >= 1);
+    let (per_n, per_nm) = (1e6 / 4.448_221_615_260_5, 5e5 / (4.448_221_615_260_5 * 0.0254));
+    for _ in 0..1000 {
+        let w = next_wrench(&ports.wrenches, Duration::from_secs(2));
+        let c = FakeNetFt::counts(w.sensor_sequence as u32).map(f64::from);
+        for k in 0..3 {
+            assert!((w.force[k] - c[k] / per_n).abs() < 1e-9, "{w:?}");
+            assert!((w.torque[k] - c[k + 3] / per_nm).abs() < 1e-9, "{w:?}");
+        }
+    }
+    drop(ports);
+    stop(&mut driver);
+
+    // A config that gives other counts: its own are used, and the difference is logged with
+    // the box's calibration.
+    let config = self_describing_config(
+        &dir,
+        &fake,
+        "counts-per-force = 1000000\ncounts-per-torque = 1000000\n",
+    );
+    let log = dir.join("driver.log");
+    let ports = Ports::open(&domain);
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_sandcell"))
+        .args(["service", "netft", "--config", config.to_str().unwrap()])
+        .envs(domain.env())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    wait_ready(&ports.beats, child.id());
+    let w = next_wrench(&ports.wrenches, Duration::from_secs(2));
+    let c = FakeNetFt::counts(w.sensor_sequence as u32).map(f64::from);
+    assert!((w.force[2] - c[2] / 1e6).abs() < 1e-9, "the config's counts: {w:?}");
+    drop(ports);
+    // SAFETY: plain syscall on a child this test started.
+    assert_eq!(unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) }, 0);
+    assert!(child.wait().unwrap().success());
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        text.contains("calibration mismatch")
+            && text.contains("counts-per-force = 1000000 counts/N where the box says 224808.9")
+            && text.contains("FT-TEST-7"),
+        "{text}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
+}
+
+/// A loopback address of the test's own (the NetFT package talks to port 49152 only).
+fn own_loopback_ip() -> std::net::Ipv4Addr {
+    let pid = std::process::id();
+    std::net::Ipv4Addr::new(127, 77, (pid % 250 + 1) as u8, (pid / 250 % 250 + 1) as u8)
+}
+
+#[test]
+fn pythons_netft_package_streams_from_the_fake_program_the_counts_it_documents() {
+    let site = common::netns::site_packages(&["NetFT==2.0.1"], "netft-2.0.1", "NetFT");
+    let domain = TestDomain::new("ftpy");
+    let ip = own_loopback_ip();
+    let bind = format!("{ip}:49152");
+    let mut fake = common::spawn_with(
+        &domain,
+        "fake-netft",
+        &["fake", "netft", "--bind", &bind, "--http-port", "0"],
+        std::process::Stdio::piped(),
+    );
+    let listening = fake.json(Duration::from_secs(20));
+    assert_eq!(listening["rdt"], bind.as_str(), "{listening}");
+    let http: std::net::SocketAddr = listening["http"].as_str().unwrap().parse().unwrap();
+
+    let records = 3000;
+    let script =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/netft/python_client.py");
+    let out = std::process::Command::new("python3")
+        .arg(script)
+        .args([ip.to_string(), records.to_string(), http.port().to_string()])
+        .env("PYTHONPATH", &site)
+        .output()
+        .expect("python3 (the test runs Python's NetFT package)");
+    assert!(out.status.success(), "NetFT client: {}", String::from_utf8_lossy(&out.stderr));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+
+    // Every record NetFT read: the counts the fake documents for its sequence number, in
+    // order, none twice.
+    let streamed: Vec<&serde_json::Value> =
+        lines.iter().filter(|l| l.get("ft_sequence").is_some()).collect();
+    assert_eq!(streamed.len(), records + 1, "the stream and one single measurement");
+    let mut previous = 0;
+    for line in &streamed {
+        let seq = line["ft_sequence"].as_u64().unwrap() as u32;
+        let counts: Vec<i64> =
+            line["counts"].as_array().unwrap().iter().map(|v| v.as_i64().unwrap()).collect();
+        let documented: Vec<i64> = FakeNetFt::counts(seq).iter().map(|&c| i64::from(c)).collect();
+        assert_eq!(counts, documented, "record {seq}: {line}");
+        if line.get("single").is_none() {
+            assert!(seq > previous, "in order: {seq} after {previous}");
+            previous = seq;
+        }
+    }
+    // The configuration page, read with Python's own HTTP client and XML parser.
+    let page = lines.iter().find(|l| l.get("page").is_some()).expect("the page");
+    assert_eq!(page["root"], "netft");
+    let p = &page["page"];
+    assert_eq!(
+        (p["cfgcpf"].as_str(), p["cfgcpt"].as_str()),
+        (Some("1000000"), Some("1000000")),
+        "{p}"
+    );
+    assert_eq!((p["cfgfu"].as_str(), p["cfgtu"].as_str()), (Some("2"), Some("3")), "{p}");
+    assert_eq!((p["scfgfu"].as_str(), p["scfgtu"].as_str()), (Some("N"), Some("Nm")), "{p}");
+
+    // The fake counted the client's requests: a stream, its stop, one single record.
+    fake.send_line("stats");
+    let stats = fake.json(Duration::from_secs(5));
+    assert!(stats["starts"].as_u64() >= Some(2) && stats["stops"].as_u64() >= Some(1), "{stats}");
+    assert_eq!(stats["bad_requests"], 0, "{stats}");
+    assert!(stats["pages"].as_u64() >= Some(1), "{stats}");
+    fake.send_line("nonsense 3");
+    let refused = fake.json(Duration::from_secs(5));
+    assert!(
+        refused["error"].as_str().unwrap().contains("unknown command \"nonsense\""),
+        "{refused}"
+    );
+    fake.send_line("quit");
+    let stopped = fake.json(Duration::from_secs(5));
+    assert_eq!(stopped["stopped"], true, "{stopped}");
+    fake.wait_success(Duration::from_secs(10));
+    assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
 }

@@ -496,7 +496,6 @@ fn a_batch_on_scans_replayed_from_files_by_config_or_by_a_runtime_swap_judges_ev
 
 #[test]
 fn the_sensor_is_swapped_to_a_net_ft_and_back_while_the_cell_is_paused() {
-    use sandcell_ipc::msg::SensorStatus;
     use sandcell_ipc::services::{SENSOR_STATUS, WRENCH};
     let fake =
         sandcell_netft::fake::FakeNetFt::start("127.0.0.1:0".parse().unwrap(), 1000).unwrap();
@@ -509,8 +508,9 @@ fn the_sensor_is_swapped_to_a_net_ft_and_back_while_the_cell_is_paused() {
             "[devices.sensor]\nbackend = \"sim\"",
             &format!(
                 "[devices.sensor]\nbackend = \"sim\"\nnetft = {{ address = \"{}\", bind = \
-                 \"127.0.0.1:0\" }}\n\n[services.sensor]\nbuiltin = \"netft\"",
-                fake.addr()
+                 \"127.0.0.1:0\", http-port = {} }}\n\n[services.sensor]\nbuiltin = \"netft\"",
+                fake.addr(),
+                fake.http_addr().port()
             ),
         );
     assert!(text.contains("realtime") && text.contains("netft"));
@@ -551,13 +551,18 @@ fn the_sensor_is_swapped_to_a_net_ft_and_back_while_the_cell_is_paused() {
         (w.force[2] - f64::from(counts[2]) / 1e6).abs() < 1e-9,
         "the wrench is the fake device's: {w:?}"
     );
-    let status: SensorStatus = loop {
-        if let Some(sample) = statuses.receive().unwrap() {
-            break *sample.payload();
+    // The driver's status counts the records it has received (those from before its
+    // calibration was read count none).
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        if let Some(sample) = statuses.receive().unwrap()
+            && sample.payload().received > 0
+        {
+            break;
         }
+        assert!(Instant::now() < deadline, "no sensor status counting records");
         statuses.wait(Duration::from_millis(50)).unwrap();
-    };
-    assert!(status.received > 0);
+    }
     let state = control::cell_state(domain.domain(), Duration::from_secs(2)).unwrap();
     assert!(state.services().iter().any(|s| s.name.as_str() == "sensor" && s.pid != 0));
 

@@ -148,6 +148,15 @@ impl Proc {
         self.child.0.try_wait().expect("try_wait").is_some()
     }
 
+    /// Writes one line to the process's stdin (spawned with `Stdio::piped()`).
+    pub fn send_line(&mut self, line: &str) {
+        use std::io::Write as _;
+        let stdin = self.child.0.stdin.as_mut().expect("spawned with a piped stdin");
+        writeln!(stdin, "{line}")
+            .and_then(|()| stdin.flush())
+            .unwrap_or_else(|e| panic!("{}: stdin: {e}", self.name));
+    }
+
     /// The process's stdin, if piped.
     pub fn close_stdin(&mut self) {
         drop(self.child.0.stdin.take());

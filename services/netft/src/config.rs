@@ -15,11 +15,14 @@ pub struct NetFtConfig {
     pub address: SocketAddr,
     /// The local address to receive on (port 0: any free port).
     pub bind: SocketAddr,
-    /// Counts per newton of the sensor's calibration (the Net F/T's web page, "Counts per
-    /// Force"; 1,000,000 for most calibrations).
-    pub counts_per_force: f64,
-    /// Counts per newton-metre ("Counts per Torque").
-    pub counts_per_torque: f64,
+    /// Counts per newton of the sensor's calibration. Not given: read from the box
+    /// (`netftapi2.xml`, converted from the units it is configured for). Given: it overrides the
+    /// box's, and a difference is reported.
+    pub counts_per_force: Option<f64>,
+    /// Counts per newton-metre; as `counts_per_force`.
+    pub counts_per_torque: Option<f64>,
+    /// The box's web server port, where it serves its configuration.
+    pub http_port: u16,
     /// The sensor's mounting, from the sensor frame S to the tool frame T.
     pub tool: ToolTransform,
     /// No record for this long means the sensor is silent, ms.
@@ -59,8 +62,9 @@ impl Default for NetFtConfig {
         Self {
             address: SocketAddr::from(([192, 168, 1, 1], crate::rdt::DEFAULT_PORT)),
             bind: SocketAddr::from(([0, 0, 0, 0], 0)),
-            counts_per_force: 1_000_000.0,
-            counts_per_torque: 1_000_000.0,
+            counts_per_force: None,
+            counts_per_torque: None,
+            http_port: 80,
             tool: ToolTransform::default(),
             silence_ms: 3.0,
             restart_interval_ms: 100,
@@ -116,12 +120,17 @@ impl NetFtConfig {
             ("counts-per-force", self.counts_per_force),
             ("counts-per-torque", self.counts_per_torque),
         ] {
-            if !(value.is_finite() && value > 0.0) {
+            if let Some(value) = value
+                && !(value.is_finite() && value > 0.0)
+            {
                 return Err(format!(
-                    "{key} = {value} must be a positive number (the calibration's value from the \
-                     Net F/T's web page)"
+                    "{key} = {value} must be a positive number (counts per newton or \
+                     newton-metre), or left out to read the calibration from the box"
                 ));
             }
+        }
+        if self.http_port == 0 {
+            return Err("http-port = 0: give the box's web server port (80)".into());
         }
         if !(self.silence_ms.is_finite() && (0.5..=1000.0).contains(&self.silence_ms)) {
             return Err(format!("silence-ms = {} must be within 0.5..=1000", self.silence_ms));
@@ -175,6 +184,7 @@ mod tests {
         assert!(NetFtConfig::default().validate().is_ok());
         let cases = [
             ("counts-per-force = 0", "counts-per-force"),
+            ("http-port = 0", "http-port"),
             ("silence-ms = 0.1", "silence-ms"),
             ("bias-samples = 0", "bias-samples"),
             ("address = \"127.0.0.1:0\"", "port"),

@@ -1,6 +1,7 @@
 //! A fake Net F/T on a UDP socket, for tests and for commissioning without a sensor: it answers
-//! RDT requests like the real box and streams records at 1 kHz, and can be told to drop
-//! records, send short or garbage datagrams, set status bits, fall silent or reboot.
+//! RDT requests like the real box and streams records at 1 kHz, serves its configuration over
+//! HTTP (`netftapi2.xml`) like the box's web server, and can be told to drop records, send
+//! short or garbage datagrams, set status bits, fall silent or reboot.
 //!
 //! Its readings are a known function of the record's `ft_sequence` ([`FakeNetFt::counts`]), so a
 //! test can check every published sample's scaling exactly.
@@ -12,6 +13,7 @@ use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
+use crate::calibration::Calibration;
 use crate::rdt::{Command, Record, Request};
 
 /// What the fake has done, for a test to compare with the driver's counts.
@@ -48,38 +50,88 @@ struct Control {
     status: u32,
     silent_until: Option<Instant>,
     forget_client: bool,
+    /// The configuration its web server serves; `None`: it answers 404.
+    calibration: Option<Calibration>,
+    /// Pages served.
+    pages: u64,
 }
 
 /// A running fake device; stops when dropped.
 #[derive(Debug)]
 pub struct FakeNetFt {
     addr: SocketAddr,
+    http_addr: SocketAddr,
     control: Arc<Mutex<Control>>,
     stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    threads: Vec<JoinHandle<()>>,
 }
 
 impl FakeNetFt {
-    /// Binds `bind` (port 0: any free port) and serves until dropped, streaming at `rate_hz`.
+    /// Binds `bind` (port 0: any free port) and serves until dropped, streaming at `rate_hz`;
+    /// its web server listens on any free TCP port of the same address
+    /// ([`FakeNetFt::http_addr`]) and serves the default calibration (1,000,000 counts per N
+    /// and per N·m).
     pub fn start(bind: SocketAddr, rate_hz: u32) -> std::io::Result<Self> {
+        let http = SocketAddr::new(bind.ip(), 0);
+        Self::start_with(bind, http, rate_hz, fake_calibration())
+    }
+
+    /// As [`FakeNetFt::start`], its web server on `http` serving `calibration`.
+    pub fn start_with(
+        bind: SocketAddr,
+        http: SocketAddr,
+        rate_hz: u32,
+        calibration: Calibration,
+    ) -> std::io::Result<Self> {
         let socket = UdpSocket::bind(bind)?;
         let addr = socket.local_addr()?;
-        let control = Arc::new(Mutex::new(Control::default()));
+        let server = tiny_http::Server::http(http).map_err(|e| {
+            std::io::Error::new(std::io::ErrorKind::AddrNotAvailable, format!("{http}: {e}"))
+        })?;
+        let http_addr = server
+            .server_addr()
+            .to_ip()
+            .ok_or_else(|| std::io::Error::other("the web server is not on an IP address"))?;
+        let control =
+            Arc::new(Mutex::new(Control { calibration: Some(calibration), ..Control::default() }));
         let stop = Arc::new(AtomicBool::new(false));
         let period = Duration::from_secs_f64(1.0 / f64::from(rate_hz.max(1)));
-        let thread = {
+        let udp = {
             let control = control.clone();
             let stop = stop.clone();
             std::thread::Builder::new()
                 .name("fake-netft".into())
                 .spawn(move || serve(&socket, &control, &stop, period))?
         };
-        Ok(Self { addr, control, stop, thread: Some(thread) })
+        let web = {
+            let control = control.clone();
+            let stop = stop.clone();
+            std::thread::Builder::new()
+                .name("fake-netft-http".into())
+                .spawn(move || serve_pages(&server, &control, &stop))?
+        };
+        Ok(Self { addr, http_addr, control, stop, threads: vec![udp, web] })
     }
 
     /// The address the fake listens on.
     pub fn addr(&self) -> SocketAddr {
         self.addr
+    }
+
+    /// The address of its web server.
+    pub fn http_addr(&self) -> SocketAddr {
+        self.http_addr
+    }
+
+    /// The configuration its web server serves from now on; `None`: it answers 404, as a box
+    /// whose web server is off.
+    pub fn set_calibration(&self, calibration: Option<Calibration>) {
+        self.lock().calibration = calibration;
+    }
+
+    /// Pages its web server has served.
+    pub fn pages_served(&self) -> u64 {
+        self.lock().pages
     }
 
     /// The counts the fake reports for a sample: every axis differs, both signs occur.
@@ -137,7 +189,7 @@ impl FakeNetFt {
 impl Drop for FakeNetFt {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
-        if let Some(thread) = self.thread.take() {
+        for thread in self.threads.drain(..) {
             let _ = thread.join();
         }
     }
@@ -213,6 +265,47 @@ fn serve(socket: &UdpSocket, control: &Mutex<Control>, stop: &AtomicBool, period
                 c.stats.streaming = false;
             }
         }
+    }
+}
+
+/// The calibration the fake serves unless told otherwise.
+pub fn fake_calibration() -> Calibration {
+    Calibration {
+        serial: "FT-FAKE-0001".into(),
+        name: "sandcell fake".into(),
+        rated: Some([660.0, 660.0, 1980.0, 60.0, 60.0, 60.0]),
+        rdt_rate_hz: Some(1000),
+        ..Calibration::default()
+    }
+}
+
+/// The box's web server: `netftapi2.xml` (with or without `?index=N`, which picks a
+/// configuration: the fake has one), 404 for anything else.
+fn serve_pages(server: &tiny_http::Server, control: &Mutex<Control>, stop: &AtomicBool) {
+    let lock = || control.lock().unwrap_or_else(PoisonError::into_inner);
+    while !stop.load(Ordering::Relaxed) {
+        let request = match server.recv_timeout(Duration::from_millis(50)) {
+            Ok(Some(request)) => request,
+            Ok(None) => continue,
+            Err(_) => return,
+        };
+        let path = request.url().split('?').next().unwrap_or_default();
+        let page = match (request.method(), path) {
+            (tiny_http::Method::Get, "/netftapi2.xml") => {
+                let mut c = lock();
+                let page = c.calibration.as_ref().map(Calibration::to_xml);
+                c.pages += u64::from(page.is_some());
+                page
+            }
+            _ => None,
+        };
+        let response = match page {
+            Some(xml) => tiny_http::Response::from_string(xml).with_header(
+                tiny_http::Header::from_bytes("Content-Type", "text/xml").expect("a valid header"),
+            ),
+            None => tiny_http::Response::from_string("not found").with_status_code(404),
+        };
+        let _ = request.respond(response);
     }
 }
 

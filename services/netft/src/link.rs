@@ -5,6 +5,7 @@
 use nalgebra::{Rotation3, Vector3};
 use sandcell_ipc::msg::{MessageText, SensorStatus, WrenchSample, sensor_flags};
 
+use crate::calibration::Scale;
 use crate::config::NetFtConfig;
 use crate::rdt::{NotARecord, Record};
 
@@ -71,18 +72,18 @@ pub struct Link {
 }
 
 impl Link {
-    /// A link with the driver's configuration.
-    pub fn new(config: &NetFtConfig) -> Self {
+    /// A link with the driver's configuration and the counts `scale` resolved for it.
+    pub fn new(config: &NetFtConfig, scale: &Scale) -> Self {
         Self {
-            counts_per_force: config.counts_per_force,
-            counts_per_torque: config.counts_per_torque,
+            counts_per_force: scale.counts_per_newton,
+            counts_per_torque: scale.counts_per_newton_metre,
             rotation: config.tool.rotation(),
             origin: config.tool.origin(),
             silence_ns: (config.silence_ms * 1e6) as u64,
             restart_interval_ns: config.restart_interval_ms * 1_000_000,
             bias_samples: config.bias_samples,
-            force_range: config.force_range_n,
-            torque_range: config.torque_range_nm,
+            force_range: scale.force_range_n,
+            torque_range: scale.torque_range_nm,
             status: SensorStatus::default(),
             newest: None,
             restarted: false,
@@ -322,15 +323,15 @@ mod tests {
     #[test]
     fn counts_are_scaled_and_carried_into_the_tool_frame() {
         let config = NetFtConfig {
-            counts_per_force: 1_000.0,
-            counts_per_torque: 100_000.0,
+            counts_per_force: Some(1_000.0),
+            counts_per_torque: Some(100_000.0),
             tool: ToolTransform {
                 rotation_rpy_deg: [0.0, 0.0, 90.0],
                 sensor_origin_m: [0.0, 0.0, -0.1],
             },
             ..NetFtConfig::default()
         };
-        let mut link = Link::new(&config);
+        let mut link = Link::new(&config, &Scale::given(&config));
         let (outcome, changes) = link.datagram(&record(1, [2_000, 0, -5_000, 0, 0, 100_000]), 0);
         assert_eq!(changes, vec![Change::Streaming]);
         let s = sample(outcome);
@@ -347,7 +348,7 @@ mod tests {
 
     #[test]
     fn losses_are_counted_from_sequence_gaps_and_stale_records_dropped() {
-        let mut link = Link::new(&NetFtConfig::default());
+        let mut link = Link::new(&NetFtConfig::default(), &Scale::given(&NetFtConfig::default()));
         link.start_sent(0);
         for seq in [1, 2, 5, 6, 6, 3, 10] {
             link.datagram(&record(seq, [0; 6]), 0);
@@ -363,7 +364,7 @@ mod tests {
         assert_eq!(link.status().lost, 5);
         assert_eq!(link.status().out_of_order, 3);
         // Wrap-around of the 32-bit sequence.
-        let mut link = Link::new(&NetFtConfig::default());
+        let mut link = Link::new(&NetFtConfig::default(), &Scale::given(&NetFtConfig::default()));
         link.datagram(&record(u32::MAX, [0; 6]), 0);
         link.datagram(&record(1, [0; 6]), 0);
         assert_eq!(link.status().lost, 1);
@@ -371,7 +372,7 @@ mod tests {
 
     #[test]
     fn short_and_long_datagrams_are_rejected_and_counted() {
-        let mut link = Link::new(&NetFtConfig::default());
+        let mut link = Link::new(&NetFtConfig::default(), &Scale::given(&NetFtConfig::default()));
         assert_eq!(link.datagram(&[1, 2, 3], 0).0, Outcome::Rejected(NotARecord { len: 3 }));
         assert!(matches!(link.datagram(&[0; 64], 0).0, Outcome::Rejected(_)));
         assert_eq!(link.status().rejected, 2);
@@ -380,7 +381,7 @@ mod tests {
 
     #[test]
     fn silence_is_noticed_at_the_limit_and_the_return_reported() {
-        let mut link = Link::new(&NetFtConfig::default());
+        let mut link = Link::new(&NetFtConfig::default(), &Scale::given(&NetFtConfig::default()));
         assert_eq!(link.poll(10 * MS), None, "no record yet: waiting, not silent");
         link.datagram(&record(1, [0; 6]), 10 * MS);
         assert_eq!(link.silence_deadline(), Some(13 * MS));
@@ -405,7 +406,7 @@ mod tests {
 
     #[test]
     fn status_faults_flag_samples_and_change_once() {
-        let mut link = Link::new(&NetFtConfig::default());
+        let mut link = Link::new(&NetFtConfig::default(), &Scale::given(&NetFtConfig::default()));
         let faulty = Record { rdt_sequence: 1, status: 0x8000_0001, ..Record::default() };
         let (outcome, changes) = link.datagram(&faulty.encode(), 0);
         assert_eq!(changes, vec![Change::Streaming, Change::StatusFault(0x8000_0001)]);
@@ -422,8 +423,8 @@ mod tests {
     #[test]
     fn a_bias_is_the_mean_of_the_next_records() {
         let config =
-            NetFtConfig { bias_samples: 4, counts_per_force: 1.0, ..NetFtConfig::default() };
-        let mut link = Link::new(&config);
+            NetFtConfig { bias_samples: 4, counts_per_force: Some(1.0), ..NetFtConfig::default() };
+        let mut link = Link::new(&config, &Scale::given(&config));
         link.begin_bias();
         for (seq, fx) in [(1, 1), (2, 2), (3, 3), (4, 6)] {
             let s = sample(link.datagram(&record(seq, [fx, 0, 0, 0, 0, 0]), 0).0);
@@ -437,9 +438,12 @@ mod tests {
 
     #[test]
     fn saturation_is_flagged_against_the_range() {
-        let config =
-            NetFtConfig { counts_per_force: 1.0, force_range_n: 100.0, ..NetFtConfig::default() };
-        let mut link = Link::new(&config);
+        let config = NetFtConfig {
+            counts_per_force: Some(1.0),
+            force_range_n: 100.0,
+            ..NetFtConfig::default()
+        };
+        let mut link = Link::new(&config, &Scale::given(&config));
         let s = sample(link.datagram(&record(1, [0, -100, 0, 0, 0, 0]), 0).0);
         assert_ne!(s.sensor_flags & sensor_flags::SATURATED, 0);
     }

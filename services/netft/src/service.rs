@@ -17,6 +17,7 @@ use sandcell_ipc::port::Request as IpcRequest;
 use sandcell_ipc::runtime::{Runtime, RuntimeOptions, mono_now_ns, wait_readable};
 use sandcell_ipc::services::{SENSOR_COMMAND, SENSOR_STATUS, WRENCH};
 
+use crate::calibration::{self, Scale};
 use crate::config::NetFtConfig;
 use crate::link::{Change, Link, Outcome};
 use crate::rdt::{Command, Request};
@@ -47,6 +48,10 @@ impl NetFtArgs {
     }
 }
 
+/// How long one read of the box's configuration may take.
+const CALIBRATION_TIMEOUT: Duration = Duration::from_secs(1);
+/// Time between two reads of the box's configuration while it does not answer.
+const CALIBRATION_RETRY: Duration = Duration::from_secs(1);
 /// How long a bias may wait for its records.
 const BIAS_TIMEOUT: Duration = Duration::from_secs(1);
 /// How often `sensor/status` is published while nothing changes.
@@ -113,12 +118,62 @@ struct PendingBias {
     deadline_ns: u64,
 }
 
+/// The counts the driver scales by, read on a thread of its own: the config's where it gives
+/// both (the box's read once, for a comparison), else the box's calibration from its web
+/// server, tried every second until it answers (a box powered on with the cell boots for a
+/// while). Each failed read is sent as its reason, for the heartbeat, until the scale comes.
+fn read_scale(
+    config: NetFtConfig,
+) -> std::io::Result<crossbeam_channel::Receiver<Result<Scale, String>>> {
+    let (tx, rx) = crossbeam_channel::unbounded();
+    std::thread::Builder::new().name("netft-calibration".into()).spawn(move || {
+        let needed = config.counts_per_force.is_none() || config.counts_per_torque.is_none();
+        loop {
+            let from_box =
+                calibration::fetch(config.address, config.http_port, CALIBRATION_TIMEOUT);
+            if let (Err(error), false) = (&from_box, needed) {
+                tracing::info!(%error, "the box's calibration not read; the netft config gives it");
+            }
+            let sent = match calibration::resolve(&config, from_box) {
+                Ok(scale) => {
+                    let _ = tx.send(Ok(scale));
+                    return;
+                }
+                Err(error) => tx.send(Err(error.to_string())),
+            };
+            if sent.is_err() {
+                return;
+            }
+            std::thread::sleep(CALIBRATION_RETRY);
+        }
+    })?;
+    Ok(rx)
+}
+
+fn log_scale(scale: &Scale) {
+    tracing::info!(
+        counts_per_newton = scale.counts_per_newton,
+        counts_per_newton_metre = scale.counts_per_newton_metre,
+        force_range_n = scale.force_range_n,
+        torque_range_nm = scale.torque_range_nm,
+        source = %scale.source,
+        "calibration"
+    );
+    if let Some(mismatch) = &scale.mismatch {
+        tracing::warn!("calibration mismatch: {mismatch}");
+    }
+}
+
 fn drive(rt: &mut Runtime, socket: &UdpSocket, config: &NetFtConfig) -> anyhow::Result<()> {
     let mut wrench = WRENCH.sender(&rt.node)?;
     let mut status = SENSOR_STATUS.sender(&rt.node)?;
     let server = SENSOR_COMMAND.server(&rt.node)?;
     let address = config.address.to_string();
-    let mut link = Link::new(config);
+    let scales = read_scale(config.clone()).context("starting the calibration's reader")?;
+    // Until the calibration is known the sensor is not asked to stream, and nothing it sends
+    // is published.
+    let mut link = Link::new(config, &Scale::UNKNOWN);
+    let mut calibrated = false;
     let mut pending: Vec<PendingBias> = Vec::new();
     let mut last_status_ns = 0u64;
     let mut buf = [0u8; 1500];
@@ -126,8 +181,29 @@ fn drive(rt: &mut Runtime, socket: &UdpSocket, config: &NetFtConfig) -> anyhow::
     rt.heartbeat.beat(mono_now_ns())?;
 
     while !rt.shutdown_requested() {
+        if !calibrated {
+            while let Ok(read) = scales.try_recv() {
+                match read {
+                    Ok(scale) => {
+                        log_scale(&scale);
+                        link = Link::new(config, &scale);
+                        calibrated = true;
+                        rt.heartbeat.set_fault(None);
+                        rt.heartbeat.set_state(ServiceState::Starting);
+                    }
+                    Err(why) => {
+                        let text = format!("waiting for the sensor's calibration: {why}");
+                        if rt.heartbeat.state() != ServiceState::Degraded {
+                            tracing::warn!("{text}");
+                        }
+                        rt.heartbeat.set_fault(Some(&text));
+                    }
+                }
+                rt.heartbeat.beat(mono_now_ns())?;
+            }
+        }
         let now = mono_now_ns();
-        if link.start_due(now) {
+        if calibrated && link.start_due(now) {
             let start = Request { command: Command::StartRealtime, sample_count: 0 }.encode();
             match socket.send(&start) {
                 Ok(_) => link.start_sent(now),
@@ -144,6 +220,8 @@ fn drive(rt: &mut Runtime, socket: &UdpSocket, config: &NetFtConfig) -> anyhow::
         let mut changes = Vec::new();
         let readable = wait_readable(socket, wait).context("waiting for the Net F/T")?;
         match if readable { socket.recv(&mut buf) } else { Err(ErrorKind::WouldBlock.into()) } {
+            // Records before the calibration is known (a stream an earlier driver asked for).
+            Ok(_) if !calibrated => {}
             Ok(len) => {
                 let received_ns = mono_now_ns();
                 let (outcome, mut new) = link.datagram(&buf[..len], received_ns);
