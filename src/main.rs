@@ -126,10 +126,16 @@ enum ScansCommand {
 
 #[derive(Debug, Subcommand)]
 enum ConfigCommand {
-    /// Check a cell config and every file it points at, without starting anything.
+    /// Check a cell config and every file it points at, without starting anything; then try
+    /// to reach each hardware device (the EtherCAT port, the Net F/T's web server, the Modbus
+    /// devices, the ROS 2 router) and print a line per device. Fails when the config is wrong
+    /// or a device is not reached.
     Check {
         /// The cell config.
         file: std::path::PathBuf,
+        /// Check the config only, not the devices (at boot, before they are powered).
+        #[arg(long)]
+        offline: bool,
     },
 }
 
@@ -271,7 +277,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 exe,
             })
         }
-        Command::Config(ConfigCommand::Check { file }) => {
+        Command::Config(ConfigCommand::Check { file, offline }) => {
             let config = sandcell_supervisor::CellConfig::load(&file)?;
             println!(
                 "{}: ok ({} services, {} objects, {} clock)",
@@ -280,6 +286,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 config.batch.objects,
                 config.clock.name()
             );
+            if offline {
+                return Ok(());
+            }
+            let lines = sandcell_supervisor::reach::reach_devices(&config);
+            for line in &lines {
+                println!("{line}");
+            }
+            let failed: Vec<&str> =
+                lines.iter().filter(|l| !l.ok).map(|l| l.device.as_str()).collect();
+            if !failed.is_empty() {
+                anyhow::bail!(
+                    "{}: the config is valid, but {} of {} devices not reached: {}",
+                    file.display(),
+                    failed.len(),
+                    lines.len(),
+                    failed.join(", ")
+                );
+            }
             Ok(())
         }
         Command::Cell(command) => cell_command(command),

@@ -15,6 +15,7 @@ pub mod journal;
 pub mod machine;
 pub mod process;
 pub mod procfs;
+pub mod reach;
 pub mod report;
 pub mod run;
 pub mod wall;
