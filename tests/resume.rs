@@ -167,7 +167,14 @@ fn another_part_in_the_gripper_pauses_the_resumed_batch_until_the_operator_takes
     let sandable = hex.faces.iter().filter(|f| f.sandable).count();
     let done = faces_done(&records[new_part..]);
     assert_eq!(done.len(), sandable, "every face of the hex box: {done:?}");
-    assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
+    let failed: Vec<&Record> = records[new_part..]
+        .iter()
+        .filter(|r| matches!(r, Record::Inspected { passed: false, .. } | Record::Incident { .. }))
+        .collect();
+    assert!(
+        done.iter().all(|(_, passed)| *passed),
+        "{done:?}; failed inspections and incidents: {failed:#?}"
+    );
     let lines = report(&records);
     assert_eq!(lines[0].passed as usize, sandable, "the report counts the new part: {lines:?}");
     assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
