@@ -175,6 +175,11 @@ enum CellCommand {
     },
     /// Print the cell state once.
     State(CellTarget),
+    /// Commissioning, with the cell running and its job paused: every service healthy, the
+    /// robot's joint states, a sensor bias and its noise, a scan capture, the gripper closed
+    /// and opened, the belt started at low speed and stopped, the safety circuit; one line per
+    /// device with what to do when it fails. Fails when a check fails.
+    Check(CellTarget),
 }
 
 fn cell_domain(target: &CellTarget) -> anyhow::Result<sandcell_ipc::Domain> {
@@ -205,6 +210,20 @@ fn cell_command(command: CellCommand) -> anyhow::Result<()> {
         CellCommand::State(t) => {
             let state = control::cell_state(&cell_domain(&t)?, std::time::Duration::from_secs(3))?;
             state.describe()
+        }
+        CellCommand::Check(t) => {
+            let config = sandcell_supervisor::CellConfig::load(&t.config)?;
+            let lines = sandcell_supervisor::check::run(&config, |line| println!("{line}"))?;
+            let failed: Vec<&str> = lines.iter().filter(|l| !l.ok).map(|l| l.device).collect();
+            if !failed.is_empty() {
+                anyhow::bail!(
+                    "{} of {} checks failed: {}",
+                    failed.len(),
+                    lines.len(),
+                    failed.join(", ")
+                );
+            }
+            format!("every check passed ({} of {})", lines.len(), lines.len())
         }
     };
     println!("{}", answer.trim_end());

@@ -248,3 +248,89 @@ fn config_check_reaches_every_device_of_the_example_on_stand_ins() {
         "{line}"
     );
 }
+
+#[test]
+fn cell_check_passes_every_device_of_a_paused_simulated_cell_and_names_what_fails() {
+    use common::cell::{CellDir, cell_command, wait_for};
+    use sandcell_ipc::msg::JobState;
+    use sandcell_ipc::testing::TestDomain;
+    use std::time::Duration;
+    let domain = TestDomain::new("cellcheck");
+    let cell = CellDir::new("cellcheck");
+    let config = cell.config();
+    let mut supervisor =
+        common::spawn(&domain, "supervisor", &["run", "--config", &config, "--paused"]);
+    let state =
+        || sandcell_supervisor::control::cell_state(domain.domain(), Duration::from_secs(2));
+    wait_for("paused with every service healthy", Duration::from_secs(120), || {
+        state().is_ok_and(|s| {
+            s.state() == Some(JobState::Paused)
+                && s.services()
+                    .iter()
+                    .all(|h| h.health == sandcell_ipc::msg::Health::Healthy.code())
+        })
+    });
+
+    // Every line passes on the simulated cell, each with its figures.
+    let (ok, text) = cell_command(&domain, &config, &["check"]);
+    assert!(ok, "{text}");
+    for (device, figures) in [
+        ("services", " healthy"),
+        ("robot", "at 1000 Hz of cell time"),
+        ("sensor", "biased; 500 wrenches: noise"),
+        ("scanner", "one capture: "),
+        ("gripper", "each end position confirmed"),
+        ("belt", "stopped, set-point back to"),
+        ("safety", "the emergency-stop chain closed"),
+    ] {
+        let line = text
+            .lines()
+            .find(|l| l.contains(&format!(" {device}: ")))
+            .unwrap_or_else(|| panic!("{device}: {text}"));
+        assert!(line.starts_with("ok ") && line.contains(figures), "{line}");
+    }
+    assert!(text.contains("every check passed (7 of 7)"), "{text}");
+    // What the checks moved is back: the gripper open, the belt stopped.
+    let s = state().unwrap();
+    assert!(s.io_inputs & sandcell_ipc::msg::IoInput::GripperOpen.bit() != 0, "{}", s.describe());
+    assert_eq!(s.belt_flags & sandcell_ipc::msg::belt_flags::RUNNING, 0, "{}", s.describe());
+
+    // The guard door opened at rest: the job stays paused, and the safety line says what to do.
+    let drill = |what: &str| {
+        let out = Command::new(env!("CARGO_BIN_EXE_sandcell"))
+            .args(["probe", "drill", what])
+            .envs(domain.env())
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    };
+    drill("door-open");
+    wait_for("the door seen open", Duration::from_secs(20), || {
+        state().is_ok_and(|s| s.io_inputs & sandcell_ipc::msg::IoInput::DoorClosed.bit() == 0)
+    });
+    let (ok, text) = cell_command(&domain, &config, &["check"]);
+    assert!(!ok, "{text}");
+    let line = text.lines().find(|l| l.contains(" safety: ")).unwrap_or_else(|| panic!("{text}"));
+    assert!(
+        line.starts_with("FAIL") && line.contains("the guard door is open: close it"),
+        "{line}"
+    );
+    assert!(text.contains("1 of 7 checks failed: safety"), "{text}");
+    drill("door-close");
+
+    // The job goes on after the checks; a check of a job that is not paused is refused.
+    wait_for("the door seen closed", Duration::from_secs(20), || {
+        state().is_ok_and(|s| s.io_inputs & sandcell_ipc::msg::IoInput::DoorClosed.bit() != 0)
+    });
+    let (ok, text) = cell_command(&domain, &config, &["resume"]);
+    assert!(ok, "{text}");
+    wait_for("a face done after the checks", Duration::from_secs(300), || {
+        !common::cell::faces_done(&cell.journal()).is_empty()
+    });
+    let (ok, text) = cell_command(&domain, &config, &["check"]);
+    assert!(!ok && text.contains("the job must be paused first"), "{text}");
+    let (ok, text) = cell_command(&domain, &config, &["abort"]);
+    assert!(ok, "{text}");
+    assert!(!supervisor.wait_exit(Duration::from_secs(120)).success(), "aborted");
+    assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
+}

@@ -8,6 +8,7 @@
 //! tells the user what happens ([`report`]).
 
 pub mod cell;
+pub mod check;
 pub mod claim;
 pub mod config;
 pub mod control;
