@@ -169,11 +169,20 @@ fn another_part_in_the_gripper_pauses_the_resumed_batch_until_the_operator_takes
     assert_eq!(done.len(), sandable, "every face of the hex box: {done:?}");
     let failed: Vec<&Record> = records[new_part..]
         .iter()
-        .filter(|r| matches!(r, Record::Inspected { passed: false, .. } | Record::Incident { .. }))
+        .filter(|r| {
+            matches!(
+                r,
+                Record::Inspected { passed: false, .. }
+                    | Record::Incident { .. }
+                    | Record::Sanded { .. }
+                    | Record::NewPart { .. }
+                    | Record::Planned { .. }
+            )
+        })
         .collect();
     assert!(
         done.iter().all(|(_, passed)| *passed),
-        "{done:?}; failed inspections and incidents: {failed:#?}"
+        "{done:?}; the plan, the sanding, the failed inspections and the incidents: {failed:?}"
     );
     let lines = report(&records);
     assert_eq!(lines[0].passed as usize, sandable, "the report counts the new part: {lines:?}");
