@@ -696,24 +696,7 @@ fn the_quick_batch_with_the_robot_on_ethercat_sands_every_face_in_lockstep_throu
     }
     let ns = Namespace::new("ecbatch");
     let domain = TestDomain::new("ecbatch");
-    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let quick_sim = repo.join("cells/quick/sim.toml");
-    let dir = common::cell::CellDir::with("ecbatch", |text| {
-        let sim = std::env::temp_dir()
-            .join(format!("sandcell-cell-ecbatch-{}", std::process::id()))
-            .join("sim.toml");
-        let drives = format!("\n[ethercat]\ninterface = {:?}\n", ns.drive_end);
-        std::fs::write(&sim, std::fs::read_to_string(&quick_sim).unwrap() + &drives).unwrap();
-        let robot = format!(
-            "[devices.robot]\nbackend = \"ethercat\"\nethercat = {{ interface = {:?} }}",
-            ns.main_end
-        );
-        let text = text
-            .replace("[devices.robot]\nbackend = \"sim\"", &robot)
-            .replace(&format!("{:?}", quick_sim.display().to_string()), &format!("{sim:?}"));
-        assert!(text.contains(&format!("{sim:?}")), "the quick cell names its simulator's config");
-        text + "\n[services.ethercat]\nbuiltin = \"ethercat\"\n"
-    });
+    let dir = ethercat_cell(&ns, "ecbatch");
     // The cable cut for 50 ms while the third face is sanded: the driver loses its frames,
     // stops the drives, and the face is sanded again once the supervisor releases them. θ1's
     // drive faults (over-current) while the sixth is sanded: stopped, named, reset.
@@ -756,6 +739,82 @@ fn the_quick_batch_with_the_robot_on_ethercat_sands_every_face_in_lockstep_throu
     assert!(!stops.is_empty(), "the lost frames stopped the drives, a safe stop");
     assert!(stops.len() >= 2, "the cut and the drive fault each stopped the drives: {stops:?}");
     println!("while sanding: {lost_frames} frames lost; {named}; recovered: {stops:?}");
+    assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
+}
+
+/// The quick cell with its robot on the EtherCAT driver at `ns`'s main end, and the simulator
+/// serving its drives on the other end.
+fn ethercat_cell(ns: &Namespace, tag: &str) -> common::cell::CellDir {
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let quick_sim = repo.join("cells/quick/sim.toml");
+    common::cell::CellDir::with(tag, |text| {
+        let sim = std::env::temp_dir()
+            .join(format!("sandcell-cell-{tag}-{}", std::process::id()))
+            .join("sim.toml");
+        let drives = format!("\n[ethercat]\ninterface = {:?}\n", ns.drive_end);
+        std::fs::write(&sim, std::fs::read_to_string(&quick_sim).unwrap() + &drives).unwrap();
+        let robot = format!(
+            "[devices.robot]\nbackend = \"ethercat\"\nethercat = {{ interface = {:?} }}",
+            ns.main_end
+        );
+        let text = text
+            .replace("[devices.robot]\nbackend = \"sim\"", &robot)
+            .replace(&format!("{:?}", quick_sim.display().to_string()), &format!("{sim:?}"));
+        assert!(text.contains(&format!("{sim:?}")), "the quick cell names its simulator's config");
+        text + "\n[services.ethercat]\nbuiltin = \"ethercat\"\n"
+    })
+}
+
+#[test]
+fn cell_check_of_a_paused_cell_on_ethercat_finds_every_drive_in_op() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    if !root_user() {
+        println!("not root: no network namespace of the test's own, nothing checked");
+        return;
+    }
+    let ns = Namespace::new("eccheck");
+    let domain = TestDomain::new("eccheck");
+    let dir = ethercat_cell(&ns, "eccheck");
+    let config = dir.config();
+    let mut supervisor = ns
+        .command(env!("CARGO_BIN_EXE_sandcell"))
+        .args(["run", "--paused", "--config", &config])
+        .envs(domain.env())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    common::cell::wait_for("paused with every service healthy", Duration::from_secs(120), || {
+        sandcell_supervisor::control::cell_state(domain.domain(), Duration::from_secs(2)).is_ok_and(
+            |s| {
+                s.state() == Some(sandcell_ipc::msg::JobState::Paused)
+                    && s.services()
+                        .iter()
+                        .all(|h| h.health == sandcell_ipc::msg::Health::Healthy.code())
+            },
+        )
+    });
+    let (ok, text) = common::cell::cell_command(&domain, &config, &["check"]);
+    let (aborted, why) = common::cell::cell_command(&domain, &config, &["abort"]);
+    assert!(aborted, "{why}");
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+    let status = loop {
+        if let Some(status) = supervisor.try_wait().unwrap() {
+            break status;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = supervisor.kill();
+            panic!("the aborted cell did not end within 120 s");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(!status.success(), "aborted");
+    assert!(ok, "{text}");
+    println!("{text}");
+    let robot = text.lines().find(|l| l.contains(" robot: ")).unwrap_or_else(|| panic!("{text}"));
+    assert!(
+        robot.starts_with("ok ") && robot.contains("(backend ethercat); 4 of 4 drives in OP"),
+        "{robot}"
+    );
     assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
 }
 

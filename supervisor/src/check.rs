@@ -3,8 +3,10 @@
 //! uses and gives one pass/fail line with its figures and, when it fails, what to do:
 //!
 //! - services: every one healthy;
-//! - robot: joint states at their rate, finite, the drives enabled, no safe torque off (on
-//!   EtherCAT the driver checked every drive's identity against the config when it started);
+//! - robot: joint states at their rate, finite, the drives enabled, no safe torque off; on
+//!   EtherCAT every drive in OP without an error code, as the driver's bus status says (the
+//!   driver matched every drive's identity against the config when it started, and owns the
+//!   port: no scan beside it);
 //! - sensor: a bias, then the noise of the biased wrench at rest;
 //! - scanner: one capture, with its points;
 //! - gripper: closed and opened again, each end position confirmed (only with no part in it);
@@ -22,8 +24,8 @@ use sandcell_ipc::msg::{
 use sandcell_ipc::port::CellNode;
 use sandcell_ipc::runtime::create_node;
 use sandcell_ipc::services::{
-    BELT_COMMAND, BELT_STATE, IO_COMMAND, IO_STATE, JOINT_STATE, SCANNER_COMMAND, SENSOR_COMMAND,
-    WRENCH,
+    BELT_COMMAND, BELT_STATE, IO_COMMAND, IO_STATE, JOINT_STATE, ROBOT_STATUS, SCANNER_COMMAND,
+    SENSOR_COMMAND, WRENCH,
 };
 
 use crate::config::{Backend, CellConfig};
@@ -170,13 +172,18 @@ impl Check<'_> {
         let finite =
             samples.iter().all(|s| s.q.iter().chain(&s.qd).chain(&s.tau).all(|v| v.is_finite()));
         let flags = last.drive_flags;
-        let identity = if backend == Backend::Ethercat {
-            "; every drive's identity matched the config when the driver started"
+        // On EtherCAT the bus as the driver sees it (its port is the driver's: no scan beside
+        // it); every drive's identity was matched against the config when the driver started.
+        let bus = if backend == Backend::Ethercat {
+            match self.bus() {
+                Ok(text) => text,
+                Err(why) => return fail("robot", why),
+            }
         } else {
-            ""
+            String::new()
         };
         let figures = format!(
-            "{} joint states at {rate:.0} Hz of cell time (backend {}){identity}",
+            "{} joint states at {rate:.0} Hz of cell time (backend {}){bus}",
             samples.len(),
             backend.name()
         );
@@ -211,6 +218,46 @@ impl Check<'_> {
         } else {
             pass("robot", format!("{figures}, drives enabled, no fault"))
         }
+    }
+
+    /// The EtherCAT driver's latest status: every drive in OP, no error code.
+    fn bus(&self) -> Result<String, String> {
+        let statuses = ROBOT_STATUS.receiver(self.node, 4).map_err(|e| e.to_string())?;
+        let deadline = Instant::now() + Duration::from_secs(2);
+        let status = loop {
+            if let Ok(Some(s)) = statuses.latest() {
+                break s;
+            }
+            if Instant::now() > deadline {
+                return Err("no EtherCAT status from the driver in 2 s: is it running? `sandcell cell state`".into());
+            }
+            let _ = statuses.wait(Duration::from_millis(20));
+        };
+        let axes = status.error_code.len();
+        let in_op = (0..axes).filter(|a| status.in_op & (1 << a) != 0).count();
+        let faults: Vec<String> = status
+            .error_code
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| **c != 0)
+            .map(|(a, c)| format!("axis {a} error code {c:#06x}"))
+            .collect();
+        if in_op < axes || !faults.is_empty() {
+            return Err(format!(
+                "{in_op} of {axes} drives in OP{}{}: `sandcell cell state` and the driver's log say \
+                 why; check the drives' power and the EtherCAT cables",
+                if faults.is_empty() { String::new() } else { format!(", {}", faults.join(", ")) },
+                if status.fault.as_str().is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({})", status.fault.as_str())
+                }
+            ));
+        }
+        Ok(format!(
+            "; {in_op} of {axes} drives in OP, each identity as configured, {} lost frames of {} cycles",
+            status.lost_frames, status.cycles
+        ))
     }
 
     fn sensor(&self) -> CheckLine {
