@@ -641,3 +641,72 @@ fn pythons_netft_package_streams_from_the_fake_program_the_counts_it_documents()
     fake.wait_success(Duration::from_secs(10));
     assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
 }
+
+/// A port of each kind nobody holds now on loopback: (UDP, TCP).
+fn free_ports() -> (u16, u16) {
+    let udp = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let tcp = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    (udp, tcp)
+}
+
+#[test]
+fn the_quick_cell_senses_its_contact_through_the_net_ft_driver_from_the_simulators_box() {
+    use common::cell::{CellDir, cell_command, faces_done, wait_for};
+    use sandcell_ipc::msg::{Health, JobState};
+    use sandcell_supervisor::journal::Record;
+    // The simulator serves its sensor as a Net F/T box, the cell's Net F/T driver reads it:
+    // the contact force is controlled through the hardware protocol.
+    let (udp, tcp) = free_ports();
+    let domain = TestDomain::new("ftsim");
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let quick_sim = repo.join("cells/quick/sim.toml");
+    let cell = CellDir::with("ftsim", |text| {
+        let sim = std::env::temp_dir()
+            .join(format!("sandcell-cell-ftsim-{}", std::process::id()))
+            .join("sim.toml");
+        let netft = format!("\n[netft]\nbind = \"127.0.0.1:{udp}\"\nhttp-port = {tcp}\n");
+        std::fs::write(&sim, std::fs::read_to_string(&quick_sim).unwrap() + &netft).unwrap();
+        let sensor = format!(
+            "[devices.sensor]\nbackend = \"netft\"\nnetft = {{ address = \"127.0.0.1:{udp}\", \
+             bind = \"127.0.0.1:0\", http-port = {tcp} }}\n\n[services.sensor]\nbuiltin = \"netft\""
+        );
+        text.replace("clock = \"lockstep\"", "clock = \"realtime\"")
+            .replace("[devices.sensor]\nbackend = \"sim\"", &sensor)
+            .replace(&format!("{:?}", quick_sim.display().to_string()), &format!("{sim:?}"))
+    });
+    let config = cell.config();
+    let mut supervisor = spawn(&domain, "supervisor", &["run", "--config", &config, "--paused"]);
+    let state =
+        || sandcell_supervisor::control::cell_state(domain.domain(), Duration::from_secs(2));
+    wait_for("paused with every service healthy", Duration::from_secs(120), || {
+        state().is_ok_and(|s| {
+            s.state() == Some(JobState::Paused)
+                && s.services().iter().all(|h| h.health == Health::Healthy.code())
+        })
+    });
+    let (ok, text) = cell_command(&domain, &config, &["check"]);
+    println!("{text}");
+    assert!(ok, "{text}");
+    assert!(text.contains("sensor: biased; 500 wrenches"), "{text}");
+
+    let (ok, text) = cell_command(&domain, &config, &["resume"]);
+    assert!(ok, "{text}");
+    wait_for("a face done", Duration::from_secs(600), || !faces_done(&cell.journal()).is_empty());
+    let (ok, text) = cell_command(&domain, &config, &["abort"]);
+    assert!(ok, "{text}");
+    assert!(!supervisor.wait_exit(Duration::from_secs(120)).success(), "aborted");
+    let records = cell.journal();
+    assert!(faces_done(&records)[0].1, "the first face passed: {records:?}");
+    let sanded = records
+        .iter()
+        .find_map(|r| match r {
+            Record::Sanded { force_mean_n, force_rms_error_n, .. } => {
+                Some((*force_mean_n, *force_rms_error_n))
+            }
+            _ => None,
+        })
+        .expect("a face was sanded");
+    println!("through the Net F/T: {sanded:?} (mean N, RMS error N)");
+    assert!((sanded.0 + 25.0).abs() < 1.0, "the contact force held at 25 N: {sanded:?}");
+    assert!(domain.domain().leftovers().is_empty(), "{:?}", domain.domain().leftovers());
+}

@@ -15,6 +15,7 @@ use std::time::Instant;
 
 use crate::calibration::Calibration;
 use crate::rdt::{Command, Record, Request};
+use crate::web::WebPage;
 
 /// What the fake has done, for a test to compare with the driver's counts.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -50,20 +51,16 @@ struct Control {
     status: u32,
     silent_until: Option<Instant>,
     forget_client: bool,
-    /// The configuration its web server serves; `None`: it answers 404.
-    calibration: Option<Calibration>,
-    /// Pages served.
-    pages: u64,
 }
 
 /// A running fake device; stops when dropped.
 #[derive(Debug)]
 pub struct FakeNetFt {
     addr: SocketAddr,
-    http_addr: SocketAddr,
+    web: WebPage,
     control: Arc<Mutex<Control>>,
     stop: Arc<AtomicBool>,
-    threads: Vec<JoinHandle<()>>,
+    thread: Option<JoinHandle<()>>,
 }
 
 impl FakeNetFt {
@@ -85,32 +82,18 @@ impl FakeNetFt {
     ) -> std::io::Result<Self> {
         let socket = UdpSocket::bind(bind)?;
         let addr = socket.local_addr()?;
-        let server = tiny_http::Server::http(http).map_err(|e| {
-            std::io::Error::new(std::io::ErrorKind::AddrNotAvailable, format!("{http}: {e}"))
-        })?;
-        let http_addr = server
-            .server_addr()
-            .to_ip()
-            .ok_or_else(|| std::io::Error::other("the web server is not on an IP address"))?;
-        let control =
-            Arc::new(Mutex::new(Control { calibration: Some(calibration), ..Control::default() }));
+        let web = WebPage::start(http, calibration)?;
+        let control = Arc::new(Mutex::new(Control::default()));
         let stop = Arc::new(AtomicBool::new(false));
         let period = Duration::from_secs_f64(1.0 / f64::from(rate_hz.max(1)));
-        let udp = {
+        let thread = {
             let control = control.clone();
             let stop = stop.clone();
             std::thread::Builder::new()
                 .name("fake-netft".into())
                 .spawn(move || serve(&socket, &control, &stop, period))?
         };
-        let web = {
-            let control = control.clone();
-            let stop = stop.clone();
-            std::thread::Builder::new()
-                .name("fake-netft-http".into())
-                .spawn(move || serve_pages(&server, &control, &stop))?
-        };
-        Ok(Self { addr, http_addr, control, stop, threads: vec![udp, web] })
+        Ok(Self { addr, web, control, stop, thread: Some(thread) })
     }
 
     /// The address the fake listens on.
@@ -120,18 +103,18 @@ impl FakeNetFt {
 
     /// The address of its web server.
     pub fn http_addr(&self) -> SocketAddr {
-        self.http_addr
+        self.web.addr()
     }
 
     /// The configuration its web server serves from now on; `None`: it answers 404, as a box
     /// whose web server is off.
     pub fn set_calibration(&self, calibration: Option<Calibration>) {
-        self.lock().calibration = calibration;
+        self.web.set(calibration);
     }
 
     /// Pages its web server has served.
     pub fn pages_served(&self) -> u64 {
-        self.lock().pages
+        self.web.served()
     }
 
     /// The counts the fake reports for a sample: every axis differs, both signs occur.
@@ -189,7 +172,7 @@ impl FakeNetFt {
 impl Drop for FakeNetFt {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
-        for thread in self.threads.drain(..) {
+        if let Some(thread) = self.thread.take() {
             let _ = thread.join();
         }
     }
@@ -276,36 +259,6 @@ pub fn fake_calibration() -> Calibration {
         rated: Some([660.0, 660.0, 1980.0, 60.0, 60.0, 60.0]),
         rdt_rate_hz: Some(1000),
         ..Calibration::default()
-    }
-}
-
-/// The box's web server: `netftapi2.xml` (with or without `?index=N`, which picks a
-/// configuration: the fake has one), 404 for anything else.
-fn serve_pages(server: &tiny_http::Server, control: &Mutex<Control>, stop: &AtomicBool) {
-    let lock = || control.lock().unwrap_or_else(PoisonError::into_inner);
-    while !stop.load(Ordering::Relaxed) {
-        let request = match server.recv_timeout(Duration::from_millis(50)) {
-            Ok(Some(request)) => request,
-            Ok(None) => continue,
-            Err(_) => return,
-        };
-        let path = request.url().split('?').next().unwrap_or_default();
-        let page = match (request.method(), path) {
-            (tiny_http::Method::Get, "/netftapi2.xml") => {
-                let mut c = lock();
-                let page = c.calibration.as_ref().map(Calibration::to_xml);
-                c.pages += u64::from(page.is_some());
-                page
-            }
-            _ => None,
-        };
-        let response = match page {
-            Some(xml) => tiny_http::Response::from_string(xml).with_header(
-                tiny_http::Header::from_bytes("Content-Type", "text/xml").expect("a valid header"),
-            ),
-            None => tiny_http::Response::from_string("not found").with_status_code(404),
-        };
-        let _ = request.respond(response);
     }
 }
 

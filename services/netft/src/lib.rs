@@ -6,6 +6,9 @@
 //!   counts per newton the driver uses;
 //! - [`link`]: the core without sockets: scaling, tool transform, bias, losses, silence;
 //! - [`service`]: the process (`sandcell service netft`);
+//! - [`server`]: the box's side of RDT, for a program with readings of its own to stream (the
+//!   simulator as a Net F/T);
+//! - [`web`]: a box's web server (its configuration page), for the fake and the simulator;
 //! - [`fake`]: a fake Net F/T on UDP that streams at 1 kHz, serves its configuration over HTTP
 //!   and misbehaves on request (`sandcell fake netft`).
 
@@ -15,6 +18,8 @@ pub mod fake;
 pub mod fake_program;
 pub mod link;
 pub mod rdt;
+pub mod server;
 pub mod service;
+pub mod web;
 
 pub use config::NetFtConfig;

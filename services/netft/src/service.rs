@@ -31,6 +31,11 @@ pub struct NetFtArgs {
     /// The sensor's address and port (overrides the config's `address`).
     #[arg(long)]
     pub address: Option<SocketAddr>,
+    /// Run under normal scheduling (by default the driver asks for SCHED_FIFO and locked
+    /// memory, on the CPU of the cell's other 1 kHz processes, as the controller does: a
+    /// record it takes late is a wrench the controller finds stale).
+    #[arg(long)]
+    pub no_realtime: bool,
 }
 
 impl NetFtArgs {
@@ -64,7 +69,12 @@ pub fn run(args: NetFtArgs) -> anyhow::Result<()> {
     let config = args.config()?;
     let domain = Domain::from_env_or(sandcell_ipc::domain::DEFAULT_DOMAIN)?;
     check_sensor_free(&config)?;
-    let mut rt = Runtime::start(RuntimeOptions::new("netft", domain))?;
+    let options = RuntimeOptions {
+        clock: sandcell_ipc::runtime::ClockMode::Realtime,
+        realtime: (!args.no_realtime).then(sandcell_ipc::runtime::RealtimeConfig::default),
+        ..RuntimeOptions::new("netft", domain)
+    };
+    let mut rt = Runtime::start(options)?;
     let socket = UdpSocket::bind(config.bind).map_err(|error| {
         let owners = sandcell_ipc::owners::udp_bound_to(config.bind);
         match owners.first() {

@@ -119,6 +119,33 @@ pub struct SimConfig {
     /// The robot's drives as EtherCAT SubDevices on a network interface (`interface` empty:
     /// the robot is served over iceoryx2).
     pub ethercat: SegmentConfig,
+    /// The force sensor also as a Net F/T box on UDP (`bind` empty: not), for the cell's Net
+    /// F/T driver.
+    pub netft: NetFtBoxConfig,
+}
+
+/// The simulated sensor as a Net F/T box: RDT on `bind`, its configuration page on
+/// `http-port` of the same address, 1,000,000 counts per N and per N·m, the sensor frame the
+/// tool frame.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
+pub struct NetFtBoxConfig {
+    /// The RDT address (`host:port`; the real box's port is 49152); empty: no box.
+    pub bind: String,
+    /// The web server's port (the real box's is 80; 0: any free port).
+    pub http_port: u16,
+}
+
+impl NetFtBoxConfig {
+    /// The RDT address, if the box is on.
+    pub fn address(&self) -> Result<Option<std::net::SocketAddr>, String> {
+        if self.bind.is_empty() {
+            return Ok(None);
+        }
+        self.bind.parse().map(Some).map_err(|e| {
+            format!("netft.bind = {:?}: {e}: give host:port, e.g. \"127.0.0.1:49152\"", self.bind)
+        })
+    }
 }
 
 /// The back plate behind the belt: a pneumatic cylinder.
@@ -170,6 +197,7 @@ impl Default for SimConfig {
             converter: ConverterParams::default(),
             feeder: FeederParams::default(),
             ethercat: SegmentConfig::default(),
+            netft: NetFtBoxConfig::default(),
         }
     }
 }
@@ -236,6 +264,7 @@ impl SimConfig {
             return Err(format!("drive.substeps = {}: give 1..=64", self.drive.substeps));
         }
         self.ethercat.validate()?;
+        self.netft.address()?;
         if self.drive.watchdog_ms == 0 {
             return Err("drive.watchdog-ms = 0: give at least 1".into());
         }

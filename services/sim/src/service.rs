@@ -71,6 +71,10 @@ pub struct SimArgs {
     /// EtherCAT MainDevice, drives it there.
     #[arg(long, value_name = "INTERFACE")]
     pub ethercat: Option<String>,
+    /// Serve the force sensor also as a Net F/T box: RDT on this UDP address, its
+    /// configuration page on `netft.http-port` (overrides the config's `netft.bind`).
+    #[arg(long, value_name = "ADDR")]
+    pub netft: Option<std::net::SocketAddr>,
     /// The devices to serve, comma-separated: robot (always), sensor, scanner, io, belt. A
     /// device left out is served by its hardware driver (the Net F/T driver, the scanner from
     /// files, …).
@@ -168,6 +172,9 @@ impl SimArgs {
         if let Some(interface) = &self.ethercat {
             config.ethercat.interface = interface.clone();
         }
+        if let Some(bind) = self.netft {
+            config.netft.bind = bind.to_string();
+        }
         config.validate().map_err(|message| anyhow::anyhow!("sim config: {message}"))?;
         Ok(config)
     }
@@ -227,8 +234,27 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         })
     };
     let mask = args.serve.iter().fold(0, |mask, device| mask | device.served_bit());
+    let netft = match config.netft.address().map_err(|m| anyhow::anyhow!("sim config: {m}"))? {
+        Some(bind) => {
+            let http = std::net::SocketAddr::new(bind.ip(), config.netft.http_port);
+            let calibration = sandcell_netft::calibration::Calibration {
+                serial: "SIM-0001".into(),
+                name: "sandcell simulator".into(),
+                rdt_rate_hz: Some(1000),
+                ..sandcell_netft::calibration::Calibration::default()
+            };
+            let server = sandcell_netft::server::RdtServer::bind(bind, http, calibration)
+                .with_context(|| {
+                    format!("serving the sensor as a Net F/T on {bind} (netft.bind, --netft)")
+                })?;
+            tracing::info!(rdt = %bind, http = %server.http_addr(), "the sensor as a Net F/T");
+            Some(server)
+        }
+        None => None,
+    };
     let mut served = Served {
         wrench: None,
+        netft,
         sensor: None,
         scanner: None,
         io: None,
@@ -304,6 +330,8 @@ impl<T: Wire + Stamped + core::fmt::Debug> StatePort<T> {
 /// supervisor's device swap ([`DeviceOp::Serve`]).
 struct Served {
     wrench: Option<Publisher<sandcell_ipc::msg::WrenchSample>>,
+    /// The sensor as a Net F/T box on UDP (`[netft] bind`), for the cell's Net F/T driver.
+    netft: Option<sandcell_netft::server::RdtServer>,
     sensor: Option<Server<DeviceRequest, DeviceReply>>,
     scanner: Option<ScannerThread>,
     io: Option<(StatePort<IoState>, Server<IoRequest, DeviceReply>)>,
@@ -679,6 +707,13 @@ fn publish_surroundings(
     sample.stamp.cell_time_ns = cell_time_ns;
     if let Some(wrench) = &mut served.wrench {
         wrench.send(sample)?;
+    }
+    if let Some(netft) = &mut served.netft {
+        // The box streams the raw reading: the driver biases it (its own bias, not the
+        // simulator's, which only a sensor served over iceoryx2 takes).
+        let bias = world.sensor_bias();
+        let value = [sample.force, sample.torque].concat();
+        netft.offer(core::array::from_fn(|k| value[k] + bias[k]), 0);
     }
     publish_devices(world, served, cell_time_ns)
 }

@@ -260,6 +260,11 @@ impl World {
         Ok(())
     }
 
+    /// The bias taken off the sensor's readings (zeros until biased).
+    pub fn sensor_bias(&self) -> [f64; 6] {
+        self.bias
+    }
+
     /// Takes the current sensor reading as its bias.
     pub fn bias_sensor(&mut self) {
         let raw = self.raw_wrench();
