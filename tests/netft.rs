@@ -475,7 +475,7 @@ fn the_driver_scales_by_the_calibration_the_box_serves_and_names_a_config_that_d
         ..Calibration::default()
     };
     let any = "127.0.0.1:0".parse().unwrap();
-    let fake = FakeNetFt::start_with(any, any, 1000, calibration).unwrap();
+    let fake = FakeNetFt::start_with(any, any, 1000, calibration.clone()).unwrap();
     fake.set_calibration(None);
     let domain = TestDomain::new("ftcal");
     let dir = std::env::temp_dir().join(format!("sandcell-{}", domain.name()));
@@ -498,14 +498,7 @@ fn the_driver_scales_by_the_calibration_the_box_serves_and_names_a_config_that_d
     assert_eq!(fake.stats().starts, 0, "no stream asked for without a calibration");
 
     // Served again: read within its retry, then every sample scaled by the box's units.
-    fake.set_calibration(Some(Calibration {
-        counts_per_force: 1_000_000.0,
-        counts_per_torque: 500_000.0,
-        force_unit: ForceUnit::Lbf,
-        torque_unit: TorqueUnit::LbfIn,
-        serial: "FT-TEST-7".into(),
-        ..Calibration::default()
-    }));
+    fake.set_calibration(Some(calibration));
     wait_heartbeat(&ports.beats, driver.pid(), Duration::from_secs(20), "ready", |b| {
         b.state() == Some(ServiceState::Ready)
     });

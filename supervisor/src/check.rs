@@ -223,16 +223,10 @@ impl Check<'_> {
     /// The EtherCAT driver's latest status: every drive in OP, no error code.
     fn bus(&self) -> Result<String, String> {
         let statuses = ROBOT_STATUS.receiver(self.node, 4).map_err(|e| e.to_string())?;
-        let deadline = Instant::now() + Duration::from_secs(2);
-        let status = loop {
-            if let Ok(Some(s)) = statuses.latest() {
-                break s;
-            }
-            if Instant::now() > deadline {
-                return Err("no EtherCAT status from the driver in 2 s: is it running? `sandcell cell state`".into());
-            }
-            let _ = statuses.wait(Duration::from_millis(20));
-        };
+        let status = latest_within(&statuses, Duration::from_secs(2)).ok_or_else(|| {
+            "no EtherCAT status from the driver in 2 s: is it running? `sandcell cell state`"
+                .to_owned()
+        })?;
         let axes = status.error_code.len();
         let in_op = (0..axes).filter(|a| status.in_op & (1 << a) != 0).count();
         let faults: Vec<String> = status
@@ -441,18 +435,7 @@ impl Check<'_> {
             Ok(r) => r,
             Err(e) => return fail("belt", format!("belt states not subscribed: {e}")),
         };
-        let latest = |timeout: Duration| -> Option<BeltState> {
-            let deadline = Instant::now() + timeout;
-            loop {
-                if let Ok(Some(s)) = states.latest() {
-                    return Some(s);
-                }
-                if Instant::now() > deadline {
-                    return None;
-                }
-                let _ = states.wait(Duration::from_millis(20));
-            }
-        };
+        let latest = |timeout: Duration| -> Option<BeltState> { latest_within(&states, timeout) };
         let Some(before) = latest(Duration::from_secs(5)) else {
             return fail("belt", "no belt state: is the converter's driver running?".to_owned());
         };
@@ -560,16 +543,7 @@ impl Check<'_> {
 
     fn io_state(&self) -> Option<IoState> {
         let states = IO_STATE.receiver(self.node, 16).ok()?;
-        let deadline = Instant::now() + Duration::from_secs(5);
-        loop {
-            if let Ok(Some(s)) = states.latest() {
-                return Some(s);
-            }
-            if Instant::now() > deadline {
-                return None;
-            }
-            let _ = states.wait(Duration::from_millis(20));
-        }
+        latest_within(&states, Duration::from_secs(5))
     }
 }
 
@@ -593,6 +567,23 @@ fn wait_input(
             return Err(format!("{} not on within 5 s", input.name()));
         }
         let _ = states.wait(Duration::from_millis(20));
+    }
+}
+
+/// The newest sample of `receiver`, waiting up to `timeout` for one.
+fn latest_within<T>(receiver: &sandcell_ipc::port::Receiver<T>, timeout: Duration) -> Option<T>
+where
+    T: std::fmt::Debug + Copy + iceoryx2::prelude::ZeroCopySend + 'static,
+{
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Ok(Some(s)) = receiver.latest() {
+            return Some(s);
+        }
+        if Instant::now() > deadline {
+            return None;
+        }
+        let _ = receiver.wait(Duration::from_millis(20));
     }
 }
 
