@@ -39,7 +39,8 @@ fn the_planner_process_orders_the_faces_and_publishes_the_segments_of_one() {
         assert!(reply.status.message.as_str().contains("model 5"), "{:?}", reply.status);
 
         models.send(watch_box_model(5)).unwrap();
-        let plan: PlannerReply = once_model_received(|| call(3, PlannerOp::Plan, 5, -1, start));
+        let plan: PlannerReply =
+            once_model_received(&models, || call(3, PlannerOp::Plan, 5, -1, start));
         assert!(plan.status.is_ok(), "{:?}", plan.status);
         assert_eq!(plan.face_count, 13);
         let mut order = plan.order[..13].to_vec();
@@ -110,7 +111,7 @@ fn the_planner_process_orders_the_faces_and_publishes_the_segments_of_one() {
             .expect("the box has a bottom");
         bad.faces[bottom].sandable = 1;
         models.send(bad).unwrap();
-        let reply = once_model_received(|| call(8, PlannerOp::Plan, 6, -1, start));
+        let reply = once_model_received(&models, || call(8, PlannerOp::Plan, 6, -1, start));
         assert!(reply.status.is_ok(), "{:?}", reply.status);
         assert!(reply.plan_id > plan.plan_id, "a new plan");
         assert_eq!(reply.face_count, 13, "every other face is planned");
@@ -133,7 +134,7 @@ fn the_planner_process_orders_the_faces_and_publishes_the_segments_of_one() {
             face.sandable = u32::from(face.normal[2] < -0.9);
         }
         models.send(upside_down).unwrap();
-        let reply = once_model_received(|| call(10, PlannerOp::Plan, 7, -1, start));
+        let reply = once_model_received(&models, || call(10, PlannerOp::Plan, 7, -1, start));
         assert!(reply.status.is_ok(), "{:?}", reply.status);
         assert_eq!((reply.face_count, reply.order_cost), (0, 0.0));
         let unreachable: Vec<_> = reply.unreachable().collect();
@@ -158,7 +159,7 @@ fn the_planner_process_orders_the_faces_and_publishes_the_segments_of_one() {
             client.call(request, Duration::from_secs(120)).expect("planner reply")
         };
         models.send(watch_box_model(5)).unwrap();
-        let plan: PlannerReply = once_model_received(|| call(1, PlannerOp::Plan, -1));
+        let plan: PlannerReply = once_model_received(&models, || call(1, PlannerOp::Plan, -1));
         assert!(plan.status.is_ok(), "{:?}", plan.status);
         let to_station = call(2, PlannerOp::ToScanStation, plan.order[0] as i32);
         assert!(to_station.status.is_ok(), "{:?}", to_station.status);

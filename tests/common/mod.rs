@@ -310,12 +310,16 @@ pub fn scan_set(object_file: &str) -> (sandcell_sim::world::World, Vec<sandcell_
 }
 
 /// Calls `plan` until the planner has the model it names (a model is a published sample the
-/// planner takes on its next round), at most 10 s; the last reply.
+/// planner takes on its next round), at most 10 s; the last reply. Between the calls `models`
+/// hands its last sample to a planner that subscribed after it was sent (a planner just
+/// started).
 pub fn once_model_received(
+    models: &sandcell_ipc::port::Sender<sandcell_ipc::msg::ObjectModel>,
     mut plan: impl FnMut() -> sandcell_ipc::msg::PlannerReply,
 ) -> sandcell_ipc::msg::PlannerReply {
     let deadline = std::time::Instant::now() + Duration::from_secs(10);
     loop {
+        models.connect_new_receivers().unwrap();
         let reply = plan();
         let missing = reply.status.code() == Some(ReplyCode::OutOfOrder)
             && reply.status.message.as_str().contains("has not been received");
@@ -447,7 +451,7 @@ pub fn sand_one_face(
                 op: op.code(),
                 face_id,
             };
-            let reply = once_model_received(|| {
+            let reply = once_model_received(&models, || {
                 planner_client.call(request, Duration::from_secs(60)).unwrap()
             });
             assert!(reply.status.is_ok(), "{op:?}: {:?}", reply.status);
