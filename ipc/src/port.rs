@@ -961,10 +961,13 @@ where
     ) -> Result<Rep, CallError> {
         let deadline = std::time::Instant::now() + timeout;
         loop {
+            // Whether the server is still there, asked before the look for a reply: a server
+            // drops the request once it has replied, so a reply sent before it went is found.
+            let connected = pending.is_connected();
             if let Some(reply) = pending.receive()? {
                 return Ok(reply);
             }
-            if !pending.is_connected() {
+            if !connected {
                 return Err(CallError::Disconnected { service: self.service });
             }
             let now = std::time::Instant::now();

@@ -515,6 +515,9 @@ impl Gateway {
                 still.push(command);
                 continue;
             };
+            // Asked before the look for the answer: the supervisor drops the request once it
+            // has answered, and an answer sent before that is found below.
+            let connected = pending.is_connected();
             match pending.receive()? {
                 Some(answer) => {
                     let state = JobState::from_code(answer.state).map_or("unknown", |s| s.name());
@@ -535,7 +538,7 @@ impl Gateway {
                         reply_err(&command.query, &body.to_string());
                     }
                 }
-                None if !pending.is_connected() || Instant::now() >= *deadline => {
+                None if !connected || Instant::now() >= *deadline => {
                     reply_err(
                         &command.query,
                         &format!(
