@@ -8,12 +8,14 @@
 //! - [`device`]: what the map means: the polls, the decoding into the cell's states, the writes
 //!   a request becomes, the link's health;
 //! - [`service`]: the process (`sandcell service modbus`);
-//! - [`read`]: `sandcell modbus read`, every mapped point with its value.
+//! - [`read`]: `sandcell modbus read`, every mapped point with its value;
+//! - [`server`]: the device's side, for a program that stands for a device (the simulator).
 
 pub mod client;
 pub mod config;
 pub mod device;
 pub mod read;
+pub mod server;
 pub mod service;
 
 pub use config::ModbusConfig;
