@@ -536,6 +536,23 @@ wire_enum! {
         /// A servo drive faults with error code `value` (not 0), the axis `input` (0: x,
         /// 1: y, 2: θ1, 3: θ2): only when the simulator serves its robot as EtherCAT drives.
         DriveFault = 6 => "drive_fault",
+        /// A link to a device served over its hardware protocol is cut for `value` ms (not
+        /// 0), the link `input` (a [`SimLink`] code): the Net F/T box falls silent, or the
+        /// Modbus I/O module's or converter's connections are reset and new ones refused.
+        CutLink = 7 => "cut_link",
+    }
+}
+
+wire_enum! {
+    /// A link of the simulator to a hardware driver (the EtherCAT segment is cut at its
+    /// network interface instead).
+    pub enum SimLink {
+        /// The force sensor as a Net F/T box: its UDP stream.
+        Netft = 0 => "netft",
+        /// The I/O module as a Modbus TCP server: its connections.
+        ModbusIo = 1 => "modbus_io",
+        /// The belt's converter as a Modbus TCP server: its connections.
+        ModbusBelt = 2 => "modbus_belt",
     }
 }
 
@@ -566,7 +583,7 @@ pub struct SimRequest {
     /// [`SimOp`] code.
     pub op: u32,
     /// The [`super::IoInput`] code the drill concerns (`HoldInput`, `ReleaseInput`,
-    /// `PressButton`); 0 otherwise.
+    /// `PressButton`), the axis (`DriveFault`), the [`SimLink`] code (`CutLink`); 0 otherwise.
     pub input: u32,
     /// The drill's value (see [`SimOp`]).
     pub value: u32,

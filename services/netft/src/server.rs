@@ -5,6 +5,7 @@
 //! configuration page on its web server.
 
 use std::net::{SocketAddr, UdpSocket};
+use std::time::{Duration, Instant};
 
 use crate::calibration::Calibration;
 use crate::rdt::{Command, Record, Request};
@@ -22,6 +23,8 @@ pub struct RdtServer {
     rdt_sequence: u32,
     ft_sequence: u32,
     sent: u64,
+    /// Until when the link is cut: nothing sent, every request lost.
+    silent_until: Option<Instant>,
 }
 
 impl RdtServer {
@@ -47,6 +50,7 @@ impl RdtServer {
             rdt_sequence: 0,
             ft_sequence: 0,
             sent: 0,
+            silent_until: None,
         })
     }
 
@@ -65,11 +69,26 @@ impl RdtServer {
         self.sent
     }
 
+    /// Cuts the link for `duration`, as a pulled cable would: no record reaches the client
+    /// and no request the box. The box keeps streaming to its client, which gets the records
+    /// again once the time is up.
+    pub fn silence(&mut self, duration: Duration) {
+        self.silent_until = Some(Instant::now() + duration);
+        tracing::info!(ms = duration.as_millis() as u64, "Net F/T link cut: the box falls silent");
+    }
+
     /// Takes the requests that arrived, then numbers one reading (forces N, torques N·m, in
     /// the sensor's frame, unbiased) and sends it to the client streaming, if one is.
     pub fn offer(&mut self, reading: [f64; 6], status: u32) {
         let mut buf = [0u8; 64];
+        let silent = self.silent_until.is_some_and(|until| Instant::now() < until);
+        if !silent {
+            self.silent_until = None;
+        }
         while let Ok((len, from)) = self.socket.recv_from(&mut buf) {
+            if silent {
+                continue;
+            }
             match Request::decode(&buf[..len]) {
                 Ok(Request { command: Command::StartRealtime, sample_count }) => {
                     self.client = Some(from);
@@ -85,6 +104,9 @@ impl RdtServer {
         self.ft_sequence = self.ft_sequence.wrapping_add(1);
         let Some(client) = self.client else { return };
         self.rdt_sequence = self.rdt_sequence.wrapping_add(1);
+        if silent {
+            return;
+        }
         let counts = core::array::from_fn(|k| {
             let per = if k < 3 { self.counts_per_newton } else { self.counts_per_newton_metre };
             (reading[k] * per).round().clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32

@@ -122,6 +122,20 @@ pub struct SimConfig {
     /// The force sensor also as a Net F/T box on UDP (`bind` empty: not), for the cell's Net
     /// F/T driver.
     pub netft: NetFtBoxConfig,
+    /// The I/O module and the belt's converter also as Modbus TCP servers (`cell` empty:
+    /// not), for the cell's Modbus driver.
+    pub modbus: ModbusServersConfig,
+}
+
+/// The I/O module and the converter as Modbus TCP servers, laid out as a cell config's maps
+/// say: the simulator stands for the devices that config drives over Modbus.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
+pub struct ModbusServersConfig {
+    /// The cell config whose `[devices.io.modbus]` and `[devices.belt.modbus]` maps are
+    /// served, each at its `address` (a relative path is taken from this file's folder);
+    /// empty: none.
+    pub cell: PathBuf,
 }
 
 /// The simulated sensor as a Net F/T box: RDT on `bind`, its configuration page on
@@ -198,6 +212,7 @@ impl Default for SimConfig {
             feeder: FeederParams::default(),
             ethercat: SegmentConfig::default(),
             netft: NetFtBoxConfig::default(),
+            modbus: ModbusServersConfig::default(),
         }
     }
 }
@@ -228,8 +243,13 @@ impl SimConfig {
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path)
             .map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
-        let config: Self = toml::from_str(&text)
+        let mut config: Self = toml::from_str(&text)
             .map_err(|e| ConfigError::Invalid { path: path.to_owned(), message: e.to_string() })?;
+        let cell = &config.modbus.cell;
+        if !cell.as_os_str().is_empty() && cell.is_relative() {
+            let folder = path.parent().unwrap_or(Path::new("."));
+            config.modbus.cell = folder.join(cell);
+        }
         config
             .validate()
             .map_err(|message| ConfigError::Invalid { path: path.to_owned(), message })?;

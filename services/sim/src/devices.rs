@@ -4,8 +4,8 @@
 //! panel, and the drills that change them. Advanced once per 1 ms tick by the world; no IPC.
 
 use sandcell_ipc::msg::{
-    BeltOp, BeltRequest, BeltState, IoInput, IoOutput, IoRequest, IoState, SimOp, SimRequest,
-    SimTrigger, belt_flags,
+    BeltOp, BeltRequest, BeltState, IoInput, IoOutput, IoRequest, IoState, SimLink, SimOp,
+    SimRequest, SimTrigger, belt_flags,
 };
 use serde::{Deserialize, Serialize};
 
@@ -155,6 +155,8 @@ pub struct Devices {
     drills: Vec<Drill>,
     /// Drive faults drilled and not yet taken by the drives: (axis, error code).
     drive_faults: Vec<(usize, u16)>,
+    /// Link cuts drilled and not yet taken by the links: (link, ms).
+    link_cuts: Vec<(SimLink, u32)>,
     tick: u64,
 }
 
@@ -169,6 +171,7 @@ impl Devices {
             gripper: Stroke(0.0),
             gripper_jammed: false,
             drive_faults: Vec::new(),
+            link_cuts: Vec::new(),
             plate: Stroke(0.0),
             dock_part: false,
             fresh: false,
@@ -269,6 +272,12 @@ impl Devices {
         std::mem::take(&mut self.drive_faults)
     }
 
+    /// The link cuts drilled since the last call: (link, ms), for the links served over
+    /// hardware protocols.
+    pub fn take_link_cuts(&mut self) -> Vec<(SimLink, u32)> {
+        std::mem::take(&mut self.link_cuts)
+    }
+
     /// True while the gripper holds a part.
     pub fn holding(&self) -> bool {
         self.held
@@ -364,6 +373,17 @@ impl Devices {
                     request.input, request.value
                 ));
             }
+            SimOp::CutLink if SimLink::from_code(request.input).is_none() || request.value == 0 => {
+                return Err(format!(
+                    "cut link {} for {} ms: give a link ({} netft, {} modbus_io, {} modbus_belt) \
+                     and at least 1 ms",
+                    request.input,
+                    request.value,
+                    SimLink::Netft.code(),
+                    SimLink::ModbusIo.code(),
+                    SimLink::ModbusBelt.code()
+                ));
+            }
             _ => {}
         }
         self.drills.push(Drill { request: *request, due: None });
@@ -405,6 +425,11 @@ impl Devices {
             Some(SimOp::JamGripper) => self.gripper_jammed = request.value == 1,
             Some(SimOp::DriveFault) => {
                 self.drive_faults.push((request.input as usize, request.value as u16));
+            }
+            Some(SimOp::CutLink) => {
+                if let Some(link) = SimLink::from_code(request.input) {
+                    self.link_cuts.push((link, request.value));
+                }
             }
             None => {}
         }

@@ -13,6 +13,8 @@
 //!   operator panel and the part feeder, and the drills that change them;
 //! - [`world`]: all of it advanced tick by tick, without IPC;
 //! - [`drives`]: the world behind emulated EtherCAT drives (their torques in, its motion out);
+//! - [`modbus`]: the I/O module and the converter as Modbus TCP servers, laid out by a cell
+//!   config's maps;
 //! - [`service`]: the process: clocks (realtime, lockstep), watchdog, ports.
 
 pub mod coat;
@@ -21,6 +23,7 @@ pub mod contact;
 pub mod devices;
 pub mod drives;
 pub mod dynamics;
+pub mod modbus;
 pub mod object;
 pub mod scanner;
 pub mod service;

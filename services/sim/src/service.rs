@@ -13,8 +13,8 @@ use crossbeam_channel::{Receiver, Sender};
 use sandcell_ipc::Domain;
 use sandcell_ipc::msg::{
     BeltRequest, BeltState, CloudFrame, CloudHeader, DeviceOp, DeviceReply, DeviceRequest,
-    IoRequest, IoState, JointCommand, ReplyCode, ReplyStatus, ScannerReply, ServiceState,
-    SimRequest, Stamped, Wire, served_devices,
+    IoRequest, IoState, JointCommand, ReplyCode, ReplyStatus, ScannerReply, ServiceState, SimLink,
+    SimOp, SimRequest, Stamped, Wire, served_devices,
 };
 use sandcell_ipc::port::{Sender as Publisher, Server, SliceSender, Spin};
 use sandcell_ipc::runtime::{
@@ -75,6 +75,11 @@ pub struct SimArgs {
     /// configuration page on `netft.http-port` (overrides the config's `netft.bind`).
     #[arg(long, value_name = "ADDR")]
     pub netft: Option<std::net::SocketAddr>,
+    /// Serve the I/O module and the belt's converter also as Modbus TCP servers, laid out by
+    /// this cell config's `[devices.io.modbus]` and `[devices.belt.modbus]` maps, each at its
+    /// address (overrides the config's `modbus.cell`).
+    #[arg(long, value_name = "CELL.toml")]
+    pub modbus: Option<PathBuf>,
     /// The devices to serve, comma-separated: robot (always), sensor, scanner, io, belt. A
     /// device left out is served by its hardware driver (the Net F/T driver, the scanner from
     /// files, …).
@@ -175,6 +180,9 @@ impl SimArgs {
         if let Some(bind) = self.netft {
             config.netft.bind = bind.to_string();
         }
+        if let Some(cell) = &self.modbus {
+            config.modbus.cell = cell.clone();
+        }
         config.validate().map_err(|message| anyhow::anyhow!("sim config: {message}"))?;
         Ok(config)
     }
@@ -252,9 +260,14 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
+    let modbus = match &config.modbus.cell {
+        cell if cell.as_os_str().is_empty() => None,
+        cell => Some(crate::modbus::ModbusDevices::serve(cell)?),
+    };
     let mut served = Served {
         wrench: None,
         netft,
+        modbus,
         sensor: None,
         scanner: None,
         io: None,
@@ -332,13 +345,17 @@ struct Served {
     wrench: Option<Publisher<sandcell_ipc::msg::WrenchSample>>,
     /// The sensor as a Net F/T box on UDP (`[netft] bind`), for the cell's Net F/T driver.
     netft: Option<sandcell_netft::server::RdtServer>,
+    /// The I/O module and the converter as Modbus TCP servers (`[modbus] cell`), for the
+    /// cell's Modbus driver.
+    modbus: Option<crate::modbus::ModbusDevices>,
     sensor: Option<Server<DeviceRequest, DeviceReply>>,
     scanner: Option<ScannerThread>,
     io: Option<(StatePort<IoState>, Server<IoRequest, DeviceReply>)>,
     belt: Option<(StatePort<BeltState>, Server<BeltRequest, DeviceReply>)>,
-    /// The states of the I/O module and the converter another driver serves (hardware): the
-    /// simulated machine follows them (the valves drive its cylinders, the belt runs at the
-    /// converter's frequency).
+    /// The states of the I/O module and the converter another driver serves from real
+    /// devices: the simulated machine follows them (the valves drive its cylinders, the belt
+    /// runs at the converter's frequency). Not for a device the simulator serves on Modbus
+    /// itself: there its own server is the device.
     follow_io: Option<sandcell_ipc::port::Receiver<IoState>>,
     follow_belt: Option<sandcell_ipc::port::Receiver<BeltState>>,
     start_scanner: ScannerFactory,
@@ -363,12 +380,25 @@ impl Served {
             self.sensor = None;
         }
         let io = mask & served_devices::IO != 0;
+        let (modbus_io, modbus_belt) =
+            self.modbus.as_ref().map_or((false, false), |m| (m.serves_io(), m.serves_belt()));
+        for (device, over_iceoryx2, on_modbus) in
+            [("io", io, modbus_io), ("belt", mask & served_devices::BELT != 0, modbus_belt)]
+        {
+            if over_iceoryx2 && on_modbus {
+                anyhow::bail!(
+                    "the {device} device is served as a Modbus server (modbus.cell, --modbus): \
+                     its driver is the cell's Modbus driver, not the simulator (take {device} out \
+                     of --serve)"
+                );
+            }
+        }
         if io && self.io.is_none() {
             self.follow_io = None;
             self.io = Some((StatePort::new(IO_STATE.sender(node)?), IO_COMMAND.server(node)?));
         } else if !io {
             self.io = None;
-            if self.follow_io.is_none() {
+            if self.follow_io.is_none() && !modbus_io {
                 self.follow_io = Some(IO_STATE.receiver(node, 4)?);
             }
         }
@@ -379,7 +409,7 @@ impl Served {
             self.belt = Some((port, BELT_COMMAND.server(node)?));
         } else if !belt {
             self.belt = None;
-            if self.follow_belt.is_none() {
+            if self.follow_belt.is_none() && !modbus_belt {
                 self.follow_belt = Some(BELT_STATE.receiver(node, 4)?);
             }
         }
@@ -861,9 +891,28 @@ fn serve(
             world.follow_belt(belt.frequency_hz);
         }
     }
+    if let Some(modbus) = &served.modbus {
+        modbus.exchange(world);
+    }
+    for (link, ms) in world.take_link_cuts() {
+        let duration = Duration::from_millis(u64::from(ms));
+        match link {
+            SimLink::Netft => {
+                if let Some(netft) = &mut served.netft {
+                    netft.silence(duration);
+                }
+            }
+            SimLink::ModbusIo | SimLink::ModbusBelt => {
+                if let Some(modbus) = &served.modbus {
+                    modbus.cut(link == SimLink::ModbusIo, duration);
+                }
+            }
+        }
+    }
     while let Some(request) = drills.receive()? {
         let asked = *request.payload();
-        let status = status_of("simulator", world.drill(&asked));
+        let status =
+            status_of("simulator", drill_served(served, &asked).and_then(|()| world.drill(&asked)));
         drills.reply(&request, DeviceReply { request_id: asked.request_id, status })?;
     }
     while let Ok(reply_to) = snapshots.try_recv() {
@@ -871,6 +920,32 @@ fn serve(
         let _ = reply_to.send(world.snapshot());
     }
     Ok(())
+}
+
+/// A link cut is a drill of a link the simulator serves.
+fn drill_served(served: &Served, request: &SimRequest) -> Result<(), String> {
+    if SimOp::from_code(request.op) != Some(SimOp::CutLink) {
+        return Ok(());
+    }
+    let modbus = served.modbus.as_ref();
+    let (serves, how) = match SimLink::from_code(request.input) {
+        Some(SimLink::Netft) => (served.netft.is_some(), "a Net F/T box (netft.bind, --netft)"),
+        Some(SimLink::ModbusIo) => (
+            modbus.is_some_and(|m| m.serves_io()),
+            "the I/O module on Modbus (modbus.cell, --modbus)",
+        ),
+        Some(SimLink::ModbusBelt) => (
+            modbus.is_some_and(|m| m.serves_belt()),
+            "the converter on Modbus (modbus.cell, --modbus)",
+        ),
+        // The devices' check names a link code that is none.
+        None => return Ok(()),
+    };
+    if serves {
+        Ok(())
+    } else {
+        Err(format!("no such link to cut: the simulator does not serve {how}"))
+    }
 }
 
 /// A device's answer: done, or refused with the reason (logged).

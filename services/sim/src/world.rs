@@ -341,6 +341,11 @@ impl World {
         self.devices.take_drive_faults()
     }
 
+    /// The link cuts drilled since the last call: (link, ms).
+    pub fn take_link_cuts(&mut self) -> Vec<(sandcell_ipc::msg::SimLink, u32)> {
+        self.devices.take_link_cuts()
+    }
+
     /// True while the gripper holds the object.
     pub fn holding(&self) -> bool {
         self.devices.holding()

@@ -1,12 +1,12 @@
 //! `sandcell probe drill`: tells the simulator to do what a real cell's surroundings do to it
 //! (an emergency stop, the guard door, the air, the feeder, a converter fault, a jammed gripper,
-//! a failed sensor, a drive fault, the panel's buttons), now or at a moment the robot's motion
-//! picks: for tests, for commissioning the job's reactions, for training operators.
+//! a failed sensor, a drive fault, the panel's buttons, a cut link to a hardware driver), now or
+//! at a moment the robot's motion picks: for tests, for commissioning the job's reactions, for training operators.
 
 use std::time::Duration;
 
 use clap::{Args, ValueEnum};
-use sandcell_ipc::msg::{IoInput, SimOp, SimRequest, SimTrigger};
+use sandcell_ipc::msg::{IoInput, SimLink, SimOp, SimRequest, SimTrigger};
 use sandcell_ipc::services::SIM_COMMAND;
 use serde_json::json;
 
@@ -49,6 +49,20 @@ pub enum Drill {
     /// A servo drive faults (axis `--axis`, error code `--code`, 0x2310 over-current by
     /// default): the simulator's EtherCAT drives only.
     DriveFault,
+    /// A link to a hardware driver cut for `--for-ms` (`--link`): the simulator's Net F/T box
+    /// falls silent, or its Modbus I/O module's or converter's connections are reset.
+    CutLink,
+}
+
+/// A link of the simulator to a hardware driver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Link {
+    /// The Net F/T box's UDP stream.
+    Netft,
+    /// The Modbus I/O module's connections.
+    Io,
+    /// The Modbus converter's connections.
+    Belt,
 }
 
 /// When.
@@ -83,6 +97,12 @@ pub struct DrillArgs {
     /// The axis of `drive-fault`: 0 x, 1 y, 2 θ1, 3 θ2.
     #[arg(long, default_value_t = 0)]
     pub axis: u32,
+    /// The link of `cut-link`.
+    #[arg(long, value_enum, default_value = "netft")]
+    pub link: Link,
+    /// How long `cut-link` cuts it, ms.
+    #[arg(long, default_value_t = 1000)]
+    pub for_ms: u32,
 }
 
 fn parse_code(text: &str) -> Result<u32, String> {
@@ -113,6 +133,7 @@ impl DrillArgs {
             Drill::GripperSensorOff => (SimOp::HoldInput, Some(IoInput::GripperClosed), 0),
             Drill::GripperSensorBack => (SimOp::ReleaseInput, Some(IoInput::GripperClosed), 0),
             Drill::DriveFault => (SimOp::DriveFault, None, self.code.unwrap_or(0x2310)),
+            Drill::CutLink => (SimOp::CutLink, None, self.for_ms),
         };
         let trigger = match self.when {
             When::Now => SimTrigger::Now,
@@ -127,6 +148,11 @@ impl DrillArgs {
             // concerns none.
             input: match self.drill {
                 Drill::DriveFault => self.axis,
+                Drill::CutLink => match self.link {
+                    Link::Netft => SimLink::Netft.code(),
+                    Link::Io => SimLink::ModbusIo.code(),
+                    Link::Belt => SimLink::ModbusBelt.code(),
+                },
                 _ => input.map_or(0, IoInput::code),
             },
             value,
