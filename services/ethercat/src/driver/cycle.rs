@@ -236,6 +236,11 @@ impl Cycle {
         self.releasing.is_some()
     }
 
+    /// The exchanges since the release under way began, if one is.
+    pub fn release_cycles(&self) -> Option<u64> {
+        self.releasing.as_ref().map(|r| r.cycles)
+    }
+
     /// A joint command for the next exchange.
     pub fn command(&mut self, command: &JointCommand) {
         let mode = match command.mode() {

@@ -79,6 +79,9 @@ const LOCKSTEP_FRAME_TIMEOUT_MS: u64 = 500;
 const STATUS_PERIOD_NS: u64 = 100_000_000;
 /// Exchanges that hold the drives on their brakes on the way out.
 const EXIT_CYCLES: usize = 5;
+/// While a release waits, how often a SubDevice out of OP is asked back, in exchanges (five
+/// times within the release's 500).
+const REASK_OP_CYCLES: u64 = 100;
 
 /// Runs the driver until SIGTERM/SIGINT; the drives hold on their brakes on the way out.
 pub fn run(args: EthercatArgs) -> anyhow::Result<()> {
@@ -202,8 +205,8 @@ impl Driver {
         Ok(())
     }
 
-    /// One exchange of the cycle's outputs; the cycle takes its result, and a release it
-    /// ends is answered.
+    /// One exchange of the cycle's outputs; the cycle takes its result, a SubDevice a release
+    /// waits for is asked back to OP, and a release the cycle ends is answered.
     fn exchange(
         &mut self,
         bus: &mut Bus,
@@ -215,6 +218,19 @@ impl Driver {
         self.max_round_trip_ns = self.max_round_trip_ns.max(round_trip);
         let (observed, outcome) =
             self.cycle.observe(exchanged.as_ref().map_err(String::as_str), bus.expected_wkc);
+        // A SubDevice still out of OP while a release waits is asked back again every
+        // REASK_OP_CYCLES: the release may have come while the cable was out (its request
+        // lost, or no SubDevice yet seen out of OP), and the drives' watchdog dropped them to
+        // SAFE-OP meanwhile.
+        if exchanged.is_ok()
+            && self.cycle.release_cycles().is_some_and(|c| c % REASK_OP_CYCLES == 1)
+        {
+            for axis in self.cycle.not_in_op() {
+                if let Err(error) = bus.request_op(axis) {
+                    tracing::warn!(axis, %error, "could not ask the SubDevice back to OP");
+                }
+            }
+        }
         if let Some(outcome) = outcome {
             let status = match &outcome {
                 Ok(()) => {
