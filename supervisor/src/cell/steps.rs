@@ -407,10 +407,13 @@ impl Cell {
             return Ok(false);
         }
         self.wait_all_ready()?;
-        // A device lost in contact (the I/O module, the converter) answers again first.
+        // A device lost in contact (the I/O module, the converter) answers again first, and a
+        // force sensor that fell silent streams again: a controller reset before would stop
+        // on a stale wrench at once, again and again.
         self.wait_device(Role::Io)?;
         self.wait_device(Role::Belt)?;
-        self.wait_contact_released()?;
+        let force = self.wait_wrenches()?;
+        self.wait_contact_released(force)?;
         self.reset_belt_fault()?;
         self.after_contact()?;
         // The drives first: a controller reset while they still report safe torque off would
@@ -425,17 +428,14 @@ impl Cell {
 
     /// Waits (at most 10 s) until the force sensor reads less than the contact threshold: the
     /// braked drives back the object off the belt; a controller reset before that would stop
-    /// again on the same force.
-    pub(super) fn wait_contact_released(&mut self) -> StepResult<()> {
+    /// again on the same force. `force` is the newest reading, N, kept until another comes.
+    pub(super) fn wait_contact_released(&mut self, mut force: f64) -> StepResult<()> {
         const RELEASED_N: f64 = 10.0;
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
-            let force = match self.wrenches.latest() {
-                Ok(Some(w)) => {
-                    (w.force[0].powi(2) + w.force[1].powi(2) + w.force[2].powi(2)).sqrt()
-                }
-                _ => 0.0,
-            };
+            if let Ok(Some(w)) = self.wrenches.latest() {
+                force = force_norm(&w);
+            }
             if force < RELEASED_N {
                 return Ok(());
             }
@@ -444,6 +444,35 @@ impl Cell {
                     "the force sensor still reads {force:.1} N 10 s after the safe stop: the \
                      object does not leave the belt; free it by hand and reset"
                 )));
+            }
+            self.pause_slice()?;
+        }
+    }
+
+    /// Waits until the force sensor's wrenches come again (a new one within a slice), saying
+    /// once, after a second, that it waits and why; the reading's force, N.
+    pub(super) fn wait_wrenches(&mut self) -> StepResult<f64> {
+        let since = Instant::now();
+        let mut announced = false;
+        // What came before the wait says nothing of now.
+        let _ = self.wrenches.latest();
+        loop {
+            let _ = self.wrenches.wait(Duration::from_millis(20));
+            if let Ok(Some(w)) = self.wrenches.latest() {
+                if announced {
+                    self.device_waiting = None;
+                    self.emit(report::Event::DeviceBack { device: self.service_of(Role::Sensor) });
+                }
+                return Ok(force_norm(&w));
+            }
+            if !announced && since.elapsed() > Duration::from_secs(1) {
+                announced = true;
+                let why = "the force sensor's wrenches stopped coming";
+                self.incident(&self.service_of(Role::Sensor), &format!("waiting: {why}"));
+                self.emit(report::Event::DeviceWaiting { why: why.to_owned() });
+                self.device_waiting = Some(format!(
+                    "waiting: {why}; check the sensor's power, its network cable and its address"
+                ));
             }
             self.pause_slice()?;
         }
@@ -518,4 +547,9 @@ fn needs_part(state: State) -> bool {
             | State::Approach
             | State::Inspecting
     )
+}
+
+/// The magnitude of a wrench's force, N.
+fn force_norm(w: &sandcell_ipc::msg::WrenchSample) -> f64 {
+    (w.force[0].powi(2) + w.force[1].powi(2) + w.force[2].powi(2)).sqrt()
 }
