@@ -16,7 +16,9 @@ pub const JOINTS: usize = 4;
 pub mod drive_flags {
     /// The drives are braked and hold position (watchdog, safe stop or commanded).
     pub const BRAKED: u32 = 1 << 0;
-    /// The command watchdog tripped: no command for 5 ms of cell time.
+    /// The command watchdog tripped: no command for 5 ms of cell time (the EtherCAT driver:
+    /// no command within its command timeout, or a process-data frame not answered within
+    /// its frame timeout).
     pub const WATCHDOG_TRIPPED: u32 = 1 << 1;
     /// At least one joint is at a hard stop.
     pub const AT_LIMIT: u32 = 1 << 2;

@@ -382,7 +382,11 @@ impl Cycle {
         if !driving {
             observed.flags |= drive_flags::BRAKED;
         }
-        if matches!(self.stop, Some(Stop::CommandTimeout { .. })) {
+        // Lateness, not a fault of the machine: no command in time, or a frame not answered in
+        // time (a segment answers within microseconds, so a frame that stays away is the
+        // host's stall or a cable; a cable that stays cut fails the release that follows).
+        // The cell counts such a stop against the host's budget, not the face's.
+        if matches!(self.stop, Some(Stop::CommandTimeout { .. } | Stop::FrameLost(_))) {
             observed.flags |= drive_flags::WATCHDOG_TRIPPED;
         }
         if self.inputs.iter().zip(&self.safe_torque_off).any(|(i, sto)| i.error_code == *sto) {
