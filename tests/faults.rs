@@ -18,13 +18,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use common::cell::{CellDir, alive, faces_done};
+use common::cell::{
+    CellDir, alive, assert_none_left, faces_done, newest, note, pid_of, signal, wait_restarted,
+};
 use common::spawn;
 use iceoryx2::prelude::ZeroCopySend;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sandcell_ipc::Domain;
-use sandcell_ipc::msg::{CellState, JobState, Stamp, Stamped};
+use sandcell_ipc::msg::{JobState, Stamp, Stamped};
 use sandcell_ipc::port::CellNode;
 use sandcell_ipc::port::Receiver;
 use sandcell_ipc::runtime::create_node;
@@ -206,38 +208,6 @@ impl Watcher {
     }
 }
 
-/// The newest cell state, waiting up to `timeout` for one.
-fn newest(
-    states: &Receiver<CellState>,
-    last: &mut Option<CellState>,
-    timeout: Duration,
-) -> Option<CellState> {
-    let _ = states.wait(timeout);
-    while let Ok(Some(sample)) = states.receive() {
-        *last = Some(*sample.payload());
-    }
-    *last
-}
-
-/// Keeps every service pid of `state` and the supervisor's restart count of each service.
-fn note(state: &CellState, seen: &mut BTreeSet<u32>, restarts: &mut BTreeMap<String, u32>) {
-    for s in state.services() {
-        if s.pid != 0 {
-            seen.insert(s.pid);
-        }
-        restarts.insert(s.name.as_str().to_owned(), s.restarts);
-    }
-}
-
-fn pid_of(state: &CellState, service: &str) -> u32 {
-    state.services().iter().find(|s| s.name.as_str() == service).map_or(0, |s| s.pid)
-}
-
-fn signal(pid: u32, signal: libc::c_int) {
-    // SAFETY: plain syscall on a process of the cell this test started.
-    assert_eq!(unsafe { libc::kill(pid as libc::pid_t, signal) }, 0, "signal {signal} to {pid}");
-}
-
 /// Waits until the stream reader has seen wrenches of the force-sensor driver started after
 /// `restarts` restarts (a new driver's sequence numbers start again, which the reader counts).
 fn streaming_since(watcher: &Watcher, restarts: u64) {
@@ -314,18 +284,8 @@ fn a_batch_survives_a_seeded_schedule_of_killed_hung_and_restarted_processes() {
                 );
                 println!("{:?} {} (pid {pid}) in {at:?}", fault.action, fault.victim);
                 // Back: a new process of the service with a fresh heartbeat.
-                let deadline = Instant::now() + Duration::from_secs(120);
-                loop {
-                    assert!(Instant::now() < deadline, "{} not restarted", fault.victim);
-                    if let Some(s) = newest(&states, &mut last, Duration::from_millis(50)) {
-                        note(&s, &mut pids_seen, &mut restarts_now);
-                        let new = pid_of(&s, fault.victim);
-                        if new != 0 && new != pid && alive(new) {
-                            break;
-                        }
-                    }
-                }
-                assert!(!alive(pid), "{} (pid {pid}) outlived its fault", fault.victim);
+                let (seen, restarts) = (&mut pids_seen, &mut restarts_now);
+                wait_restarted(&states, &mut last, seen, restarts, fault.victim, pid);
             }
             Action::KillSupervisor => {
                 let services: Vec<u32> = state.services().iter().map(|s| s.pid).collect();
@@ -422,15 +382,7 @@ fn a_batch_survives_a_seeded_schedule_of_killed_hung_and_restarted_processes() {
     }
 
     // No orphan, nothing left.
-    let deadline = Instant::now() + Duration::from_secs(2);
-    while pids_seen.iter().any(|p| alive(*p)) {
-        assert!(
-            Instant::now() < deadline,
-            "orphans: {:?}",
-            pids_seen.iter().filter(|p| alive(**p)).collect::<Vec<_>>()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    assert_none_left(&pids_seen);
     assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
     println!(
         "{} service processes over the batch, none left; nothing of the domain left",
@@ -584,10 +536,6 @@ fn killed_and_hung_drivers_are_restarted_and_their_streams_resume() {
     assert_eq!(wrench.restarts, 2, "{wrench:?}");
     assert_eq!(u64::from(restarts.get("sensor").copied().unwrap_or(0)), 2);
     assert_eq!(wrench.lost, 0, "{wrench:?}");
-    let deadline = Instant::now() + Duration::from_secs(2);
-    while pids_seen.iter().any(|p| alive(*p)) {
-        assert!(Instant::now() < deadline, "orphans");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    assert_none_left(&pids_seen);
     assert!(domain.domain().leftovers().is_empty(), "left: {:?}", domain.domain().leftovers());
 }

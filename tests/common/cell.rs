@@ -1,10 +1,13 @@
 //! A cell of the test's own: the quick cell config copied to a temporary folder, its journal,
 //! and the operator's `sandcell cell` commands.
 
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use sandcell_ipc::msg::CellState;
+use sandcell_ipc::port::Receiver;
 use sandcell_ipc::testing::TestDomain;
 use sandcell_supervisor::journal::{FaceGeometry, FaceTolerance, Record};
 
@@ -33,6 +36,7 @@ impl CellDir {
             .unwrap()
             .replace("\"../target/cell-quick\"", &format!("{:?}", dir.join("state")))
             .replace("\"../target/cell-modbus\"", &format!("{:?}", dir.join("state")))
+            .replace("\"../target/cell-hil\"", &format!("{:?}", dir.join("state")))
             .replace("\"../objects/", &format!("\"{}/objects/", repo.display()))
             .replace("\"quick/", &format!("\"{}/cells/quick/", repo.display()));
         std::fs::write(dir.join("cell.toml"), edit(text)).unwrap();
@@ -76,7 +80,13 @@ impl CellDir {
 }
 
 impl Drop for CellDir {
+    /// Removes the folder, but after a failed assertion: then its logs and journal stay for
+    /// the failure's diagnosis, and the folder is named.
     fn drop(&mut self) {
+        if std::thread::panicking() {
+            println!("the failed cell's folder is kept: {}", self.0.display());
+            return;
+        }
         let _ = std::fs::remove_dir_all(&self.0);
     }
 }
@@ -187,5 +197,76 @@ pub fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
     while !done() {
         assert!(Instant::now() < deadline, "{what}: not within {timeout:?}");
         std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The newest cell state, waiting up to `timeout` for one.
+pub fn newest(
+    states: &Receiver<CellState>,
+    last: &mut Option<CellState>,
+    timeout: Duration,
+) -> Option<CellState> {
+    let _ = states.wait(timeout);
+    while let Ok(Some(sample)) = states.receive() {
+        *last = Some(*sample.payload());
+    }
+    *last
+}
+
+/// Keeps every service pid of `state` and the supervisor's restart count of each service.
+pub fn note(state: &CellState, seen: &mut BTreeSet<u32>, restarts: &mut BTreeMap<String, u32>) {
+    for s in state.services() {
+        if s.pid != 0 {
+            seen.insert(s.pid);
+        }
+        restarts.insert(s.name.as_str().to_owned(), s.restarts);
+    }
+}
+
+/// The pid of `service` in `state` (0: none runs).
+pub fn pid_of(state: &CellState, service: &str) -> u32 {
+    state.services().iter().find(|s| s.name.as_str() == service).map_or(0, |s| s.pid)
+}
+
+/// Sends `signal` to `pid`, a process of the cell the test started.
+pub fn signal(pid: u32, signal: libc::c_int) {
+    // SAFETY: plain syscall on a process of the cell this test started.
+    assert_eq!(unsafe { libc::kill(pid as libc::pid_t, signal) }, 0, "signal {signal} to {pid}");
+}
+
+/// Waits (at most 120 s) until a new process of `service` runs in place of `pid`, noting every
+/// state seen meanwhile (see [`note`]); then checks that `pid` is gone.
+pub fn wait_restarted(
+    states: &Receiver<CellState>,
+    last: &mut Option<CellState>,
+    seen: &mut BTreeSet<u32>,
+    restarts: &mut BTreeMap<String, u32>,
+    service: &str,
+    pid: u32,
+) {
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        assert!(Instant::now() < deadline, "{service} not restarted");
+        if let Some(s) = newest(states, last, Duration::from_millis(50)) {
+            note(&s, seen, restarts);
+            let new = pid_of(&s, service);
+            if new != 0 && new != pid && alive(new) {
+                break;
+            }
+        }
+    }
+    assert!(!alive(pid), "{service} (pid {pid}) outlived its fault");
+}
+
+/// Checks that no process of `pids` is left (within 2 s: the last ones may still exit).
+pub fn assert_none_left(pids: &BTreeSet<u32>) {
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while pids.iter().any(|p| alive(*p)) {
+        assert!(
+            Instant::now() < deadline,
+            "orphans: {:?}",
+            pids.iter().filter(|p| alive(**p)).collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(20));
     }
 }

@@ -21,7 +21,8 @@ fn ip(args: &[&str]) {
 }
 
 /// A network namespace with a veth pair in it, both ends up: `main_end` for the MainDevice,
-/// `drive_end` for the drives. Deleted, with the pair, when dropped.
+/// `drive_end` for the drives; its own loopback up (127.0.0.1 inside it is the namespace's
+/// alone). Deleted, with the pair, when dropped.
 pub struct Namespace {
     pub name: String,
     pub main_end: String,
@@ -47,7 +48,7 @@ impl Namespace {
             "name",
             &ns.drive_end,
         ]);
-        for end in [&ns.main_end, &ns.drive_end] {
+        for end in [&ns.main_end, &ns.drive_end, "lo"] {
             ip(&["-n", &ns.name, "link", "set", end, "up"]);
         }
         ns
