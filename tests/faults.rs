@@ -19,7 +19,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use common::cell::{
-    CellDir, alive, assert_none_left, faces_done, newest, note, pid_of, signal, wait_restarted,
+    CellDir, alive, assert_none_left, faces_done, incidents, newest, note, pid_of, signal,
+    wait_restarted,
 };
 use common::spawn;
 use iceoryx2::prelude::ZeroCopySend;
@@ -337,13 +338,7 @@ fn a_batch_survives_a_seeded_schedule_of_killed_hung_and_restarted_processes() {
     assert_eq!(done.len(), 13, "{done:?}");
     assert_eq!(faces.len(), 13, "a face done twice: {done:?}");
     assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
-    let incidents: Vec<(String, String)> = records
-        .iter()
-        .filter_map(|r| match r {
-            Record::Incident { service, what, .. } => Some((service.clone(), what.clone())),
-            _ => None,
-        })
-        .collect();
+    let incidents = incidents(&records);
     for fault in faults.iter().filter(|f| f.action != Action::KillSupervisor) {
         assert!(
             incidents.iter().any(|(service, _)| service == fault.victim),
@@ -509,14 +504,7 @@ fn killed_and_hung_drivers_are_restarted_and_their_streams_resume() {
     let streams = watcher.finish();
     drop((states, sensor_status, node));
 
-    let incidents: Vec<(String, String)> = cell
-        .journal()
-        .into_iter()
-        .filter_map(|r| match r {
-            Record::Incident { service, what, .. } => Some((service, what)),
-            _ => None,
-        })
-        .collect();
+    let incidents = incidents(&cell.journal());
     println!("incidents: {incidents:#?}");
     let count = |service: &str| incidents.iter().filter(|(s, _)| s == service).count();
     assert_eq!(count("sensor"), 2, "{incidents:#?}");

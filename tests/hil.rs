@@ -23,8 +23,8 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use common::cell::{
-    CellDir, assert_none_left, faces_done, newest, note, part_faces_done, pid_of,
-    run_command_to_end, signal, wait_restarted,
+    CellDir, assert_none_left, faces_done, incidents, newest, note, pid_of, run_command_to_end,
+    signal, wait_restarted,
 };
 use common::netns::{Namespace, root_user};
 use rand::{RngExt, SeedableRng};
@@ -82,20 +82,6 @@ fn figures(records: &[Record]) -> String {
         o.safe_stops,
         o.host_stalls.len()
     )
-}
-
-/// Every face of the watch box done once and passed, the batch ended "done".
-fn assert_every_face_once_and_passed(records: &[Record]) {
-    assert!(
-        matches!(records.last(), Some(Record::BatchEnded { how, .. }) if how == "done"),
-        "{:?}",
-        records.last()
-    );
-    let done = faces_done(records);
-    let faces: BTreeSet<usize> = part_faces_done(records).into_iter().collect();
-    assert_eq!(done.len(), 13, "{done:?}");
-    assert_eq!(faces.len(), 13, "a face done twice: {done:?}");
-    assert!(done.iter().all(|(_, passed)| *passed), "{done:?}");
 }
 
 #[test]
@@ -301,15 +287,9 @@ fn run_schedule(seed: u64) -> String {
     drop(states);
     drop(node);
 
+    cell.assert_watch_box_batch_done();
     let records = cell.journal();
-    assert_every_face_once_and_passed(&records);
-    let incidents: Vec<(String, String)> = records
-        .iter()
-        .filter_map(|r| match r {
-            Record::Incident { service, what, .. } => Some((service.clone(), what.clone())),
-            _ => None,
-        })
-        .collect();
+    let incidents = incidents(&records);
     for fault in &faults {
         if let Action::Kill(service) = fault.action {
             assert!(

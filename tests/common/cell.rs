@@ -137,6 +137,17 @@ pub fn faces_done(records: &[Record]) -> Vec<(u32, bool)> {
         .collect()
 }
 
+/// (service, what) of every `incident` record.
+pub fn incidents(records: &[Record]) -> Vec<(String, String)> {
+    records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Incident { service, what, .. } => Some((service.clone(), what.clone())),
+            _ => None,
+        })
+        .collect()
+}
+
 /// `sandcell cell ARGS… --config CONFIG` in the test's domain: (success, output).
 pub fn cell_command(domain: &TestDomain, config: &str, args: &[&str]) -> (bool, String) {
     let mut command = Command::new(env!("CARGO_BIN_EXE_sandcell"));

@@ -105,11 +105,6 @@ impl Image {
         }
     }
 
-    /// A coil's value (false for one the image lacks).
-    pub fn get_coil(&self, address: u16) -> bool {
-        self.coils.get(&address).is_some_and(|p| p.value)
-    }
-
     /// Sets a discrete input the image has.
     pub fn set_discrete_input(&mut self, address: u16, value: bool) {
         if let Some(point) = self.discrete_inputs.get_mut(&address) {
@@ -122,11 +117,6 @@ impl Image {
         if let Some(point) = self.holding.get_mut(&address) {
             point.value = value;
         }
-    }
-
-    /// A holding register's value (0 for one the image lacks).
-    pub fn get_holding(&self, address: u16) -> u16 {
-        self.holding.get(&address).map_or(0, |p| p.value)
     }
 
     fn read_bits(
@@ -231,7 +221,6 @@ struct Shared {
     cut: AtomicU64,
     /// The open connections (clones), to wake and reset them at a cut.
     connections: Mutex<Vec<TcpStream>>,
-    served: AtomicU64,
 }
 
 impl Shared {
@@ -273,7 +262,6 @@ impl TcpServer {
             cut_until: Mutex::new(None),
             cut: AtomicU64::new(0),
             connections: Mutex::new(Vec::new()),
-            served: AtomicU64::new(0),
         });
         let thread_shared = shared.clone();
         let listener = std::thread::Builder::new()
@@ -285,11 +273,6 @@ impl TcpServer {
     /// The address it listens on.
     pub fn addr(&self) -> SocketAddr {
         self.addr
-    }
-
-    /// Requests answered so far (exceptions included).
-    pub fn served(&self) -> u64 {
-        self.shared.served.load(Ordering::Relaxed)
     }
 
     /// Hands `step` the writes clients made since the last exchange, in order, and the image
@@ -462,9 +445,7 @@ fn answer(frame: &[u8], shared: &Shared, response: &mut Vec<u8>) {
     if parsed.response_required {
         if parsed.finalize_response().is_err() {
             parsed.response.clear();
-            return;
         }
-        shared.served.fetch_add(1, Ordering::Relaxed);
     } else {
         parsed.response.clear();
     }
